@@ -1,0 +1,165 @@
+"""``mavrace-sitl --demo``: a SITL process, the built-in test flyer over TCP, the referee's view.
+
+The SITL runs as its own process, exactly as a user would start it; the test flyer connects to
+its simulator port, takes off, flies through the course's gates at a gentle speed and lands.
+Referee events stream in over the referee port and are printed as they come.
+"""
+from __future__ import annotations
+
+import json
+import math
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from missions.course import Course
+from sitl.airframe import Airframe
+from sitl.sim import SimConfig
+from sitl.testflyer import TestController, TestFlyerClient
+
+
+def free_port_block() -> int:
+    """A base port p with p, p+40 and p+80 free on loopback."""
+    for _ in range(50):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            p = s.getsockname()[1]
+        if p + 80 > 65535:
+            continue
+        ok = True
+        for q in (p, p + 40, p + 80):
+            with socket.socket() as t:
+                try:
+                    t.bind(("127.0.0.1", q))
+                except OSError:
+                    ok = False
+        if ok:
+            return p
+    raise RuntimeError("no free port block on loopback")
+
+
+def gate_plan(course: Course, lead_m: float = 2.0) -> list[np.ndarray]:
+    """Waypoints: straight up, then a point before and after each gate along its normal."""
+    s = course.start
+    first = course.gates[0] if course.gates else None
+    alt = first.down_m if first else -3.0
+    pts = [np.array([s.north_m, s.east_m, alt])]
+    for _lap in range(course.laps):
+        for g in course.gates:
+            n = np.array([math.cos(math.radians(g.yaw_deg)), math.sin(math.radians(g.yaw_deg)),
+                          0.0])
+            c = np.array(g.center_ned_m)
+            pts += [c - lead_m * n, c + lead_m * n]
+    return pts
+
+
+def connect_retry(host: str, port: int, timeout_s: float = 20.0, **kw) -> TestFlyerClient:
+    t0 = time.monotonic()
+    while True:
+        try:
+            return TestFlyerClient(host, port, **kw)
+        except OSError:
+            if time.monotonic() - t0 > timeout_s:
+                raise
+            time.sleep(0.1)
+
+
+def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: float = 90.0) -> int:
+    port = free_port_block()
+    cmd = [sys.executable, "-m", "sitl.cli", "--course", course.source or course.name,
+           "--airframe", airframe.name, "--port", str(port), "--seed", str(cfg.seed),
+           "--duration", str(max_sim_s)]
+    print(f"demo: starting {' '.join(cmd[2:])}", flush=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    try:
+        o = course.origin
+        flyer = connect_retry("127.0.0.1", port, origin=(o.lat_deg, o.lon_deg, o.alt_m))
+        ref = socket.create_connection(("127.0.0.1", port + 80), timeout=10)
+        ref.setblocking(False)
+        events = _fly(flyer, ref, course)
+        result = None
+        ref.setblocking(True)
+        ref.settimeout(10)
+        buf = b""
+        while result is None:
+            chunk = ref.recv(65536)
+            if not chunk:
+                break
+            buf += chunk
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                ev = json.loads(line)
+                if ev.get("event") == "result":
+                    result = ev
+                else:
+                    _print_event(ev)
+        proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=10)
+    if result is None:
+        print("demo: the SITL gave no result", file=sys.stderr)
+        return 1
+    print("\nreferee verdict")
+    for key in ("course", "completed", "gates_passed", "gates_total", "gates_missed",
+                "collisions", "lap_times_s", "race_time_s", "max_speed_mps", "sim_time_s"):
+        if key in result:
+            print(f"  {key:<16} {result[key]}")
+    link = result.get("link", {})
+    print(f"  {'exchanges':<16} {link.get('exchanges')}")
+    return 0
+
+
+def _print_event(ev: dict) -> None:
+    kind = ev.get("event")
+    if kind in ("hello", "start", "progress"):
+        return
+    detail = ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("event",))
+    print(f"  referee: {kind}: {detail}", flush=True)
+
+
+def _fly(flyer: TestFlyerClient, ref: socket.socket, course: Course) -> None:
+    ctl = TestController(max_speed_mps=4.0)
+    plan = gate_plan(course)
+    home = np.array([course.start.north_m, course.start.east_m, 0.3])
+    i = 0
+    landing = False
+    buf = b""
+    dt = 1 / 250.0
+    while flyer.wait_sensor():
+        st = flyer.st
+        if not flyer.have_state:
+            flyer.send_motors([0.0] * 4, armed=False)
+            continue
+        if landing:
+            target = home.copy()
+            target[2] = min(0.5, st.position_ned_m[2] + 0.8)  # descend at a gentle rate
+        else:
+            target = plan[i]
+            if np.linalg.norm(target - st.position_ned_m) < 0.7:
+                i += 1
+                if i >= len(plan):
+                    landing = True
+                    home = np.array([st.position_ned_m[0], st.position_ned_m[1], 0.3])
+        d = (target - st.position_ned_m)
+        yaw = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > 1.0 else _yaw(st.quat_wxyz)
+        motors = ctl.update(st, target, yaw, dt)
+        landed = landing and st.position_ned_m[2] > -0.08 and abs(st.velocity_ned_mps[2]) < 0.1
+        flyer.send_motors(motors if not landed else [0.0] * 4, armed=not landed)
+        try:
+            buf += ref.recv(65536)
+        except BlockingIOError:
+            pass
+        while b"\n" in buf:
+            line, buf = buf.split(b"\n", 1)
+            _print_event(json.loads(line))
+    flyer.close()
+
+
+def _yaw(q) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

@@ -1,0 +1,162 @@
+"""The simulator core: physics, world, referee, sensors and cameras, with no sockets.
+
+:class:`Simulation` is what both the TCP server (:mod:`sitl.server`) and the in-process runner
+step. One call to :meth:`Simulation.advance` applies the motor commands, runs
+``physics_hz / imu_hz`` physics steps (the world and the referee move with each one) and returns
+the sensor samples and referee events due at the new time. Deterministic for a given seed.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from missions.course import Course
+from sitl.airframe import Airframe
+from sitl.physics import Multirotor, TrueState
+from sitl.referee import Referee
+from sitl.sensors import SensorConfig, SensorSuite
+from sitl.world import World
+
+log = logging.getLogger("mavrace.sitl")
+
+
+class SimConfigError(ValueError):
+    """Inconsistent simulator rates or options."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    physics_hz: float = 500.0
+    state_hz: float = 50.0  # HIL_STATE_QUATERNION (ground truth, for comparing estimates)
+    rgb_hz: float = 30.0
+    depth_hz: float = 15.0
+    seed: int = 0
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+
+    def validate(self) -> None:
+        if self.physics_hz < 400:
+            raise SimConfigError(f"physics rate must be >= 400 Hz, got {self.physics_hz:g}")
+        ratio = self.physics_hz / self.sensors.imu_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise SimConfigError(f"physics rate {self.physics_hz:g} Hz must be an integer "
+                                 f"multiple of the IMU rate {self.sensors.imu_hz:g} Hz")
+        if self.sensors.imu_hz < 250:
+            raise SimConfigError(f"IMU rate must be >= 250 Hz, got {self.sensors.imu_hz:g}")
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What became due at ``time_us``."""
+    time_us: int
+    state: TrueState
+    sensors: dict  # name -> list of samples (imu, mag, baro, gps, battery)
+    events: list  # referee events since the previous step
+    send_state: bool  # HIL_STATE_QUATERNION due
+    rgb_due: bool
+    depth_due: bool
+
+
+class Simulation:
+    def __init__(self, course: Course, airframe: Airframe, config: SimConfig | None = None):
+        cfg = config or SimConfig()
+        cfg.validate()
+        self.course, self.airframe, self.config = course, airframe, cfg
+        self.rng = np.random.default_rng(cfg.seed)
+        o = course.origin
+        self.vehicle = Multirotor(airframe, o.lat_deg, o.lon_deg, o.alt_m, course.start,
+                                  cfg.physics_hz, course.wind, seed=int(self.rng.integers(2**31)))
+        self.world = World(course, seed=cfg.seed)
+        self.referee = Referee(course, self.world, airframe.collision_radius_m)
+        self.sensors = SensorSuite(cfg.sensors, np.random.default_rng(self.rng.integers(2**31)),
+                                   o.alt_m, airframe.battery.cells, airframe.battery.capacity_mah,
+                                   airframe.battery.internal_resistance_ohm)
+        self.steps_per_imu = int(round(cfg.physics_hz / cfg.sensors.imu_hz))
+        self.dt_s = 1.0 / cfg.physics_hz
+        self._periods = {k: int(round(1e6 / hz)) for k, hz in
+                         (("state", cfg.state_hz), ("rgb", cfg.rgb_hz), ("depth", cfg.depth_hz))}
+        self._next = {k: 0 for k in self._periods}
+        self.state = self.vehicle.state()
+        self.clamped_commands = 0
+        self._rgb = self._depth = None
+        self.referee.update(self.state.time_us, self.state.position_ned_m,
+                            self.state.velocity_ned_mps, self.state.on_ground)
+
+    @property
+    def time_us(self) -> int:
+        return self.vehicle.time_us
+
+    def sanitize_motors(self, motor_cmd) -> list[float]:
+        """Clamp to [0, 1]; NaN and Inf become 0. Counts every value that had to change."""
+        n = self.vehicle.n_motors
+        if len(motor_cmd) >= n and all(0.0 <= c <= 1.0 for c in motor_cmd[:n]):
+            return list(motor_cmd[:n])  # the common case; NaN fails the comparison
+        out = []
+        for i in range(n):
+            c = float(motor_cmd[i]) if i < len(motor_cmd) else 0.0
+            if not math.isfinite(c):
+                self.clamped_commands += 1
+                c = 0.0
+            elif c < 0.0 or c > 1.0:
+                self.clamped_commands += 1
+                c = min(max(c, 0.0), 1.0)
+            out.append(c)
+        return out
+
+    def first_output(self) -> StepOutput:
+        """The output at time zero, before any command (what the link sends first)."""
+        return self._output([])
+
+    def advance(self, motor_cmd) -> StepOutput:
+        """Apply ``motor_cmd`` (per motor, [0, 1]) and advance one IMU period."""
+        self.vehicle.set_motors(self.sanitize_motors(motor_cmd))
+        for _ in range(self.steps_per_imu):
+            self.vehicle.step(1)
+        if self.vehicle.diverged():
+            log.warning("physics diverged at t=%.3f s (a wreck tumbling on the ground); the "
+                        "vehicle is put back at rest where it lies", self.time_us / 1e6)
+            self.vehicle.reset_on_ground()
+        self.world.step(self.steps_per_imu * self.dt_s)
+        # The referee judges at the IMU rate on the swept segment since its last update: at
+        # 20 m/s that is 8 cm, far less than a collision sphere's diameter.
+        st = self.state = self.vehicle.state()
+        events = self.referee.update(st.time_us, st.position_ned_m, st.velocity_ned_mps,
+                                     st.on_ground)
+        return self._output(events)
+
+    def _output(self, events: list) -> StepOutput:
+        now = self.vehicle.time_us
+        due = {}
+        for k, period in self._periods.items():
+            due[k] = now >= self._next[k]
+            if due[k]:
+                self._next[k] += period
+                if self._next[k] <= now:
+                    self._next[k] = now + period
+        return StepOutput(now, self.state, self.sensors.sample(self.state), events,
+                          due["state"], due["rgb"], due["depth"])
+
+    # -------------------------------------------------------------- cameras
+    def render(self, kind: str):
+        """Render the forward ``rgb`` or ``depth`` camera at the current state."""
+        from sitl import camera  # imported lazily: headless tests of physics skip OpenCV
+        if kind == "rgb":
+            if self._rgb is None:
+                self._rgb = camera.RgbRenderer(self.world, self._camera_model("rgb"))
+            img = self._rgb.render(self.state.position_ned_m, self.state.quat_wxyz)
+        else:
+            if self._depth is None:
+                self._depth = camera.DepthRenderer(self.world, self._camera_model("depth"))
+            img = self._depth.render(self.state.position_ned_m, self.state.quat_wxyz)
+        return camera.CameraFrame(self.time_us, kind, img.shape[1], img.shape[0], img)
+
+    def _camera_model(self, kind: str):
+        from sitl import camera
+        af = self.airframe
+        if kind == "rgb":
+            return camera.CameraModel(320, 240, 90.0, af.camera_position_frd_m,
+                                      af.camera_pitch_deg)
+        return camera.CameraModel(256, 144, 90.0, af.camera_position_frd_m, af.camera_pitch_deg,
+                                  max_range_m=20.0)
