@@ -147,6 +147,13 @@ class FrameParser:
                 continue
             total = hdr + plen + 2 + (13 if signed else 0)
             if len(buf) < total:
+                # Junk that looks like a header would hold a real frame behind it until bytes
+                # that may never come (a lockstep peer waits for our answer): if a complete,
+                # CRC-valid frame already starts further on, this start byte was junk.
+                if _complete_frame_after(buf):
+                    c.garbage_bytes += 1
+                    del buf[:1]
+                    continue
                 break
             crc = x25crc(bytes(buf[1:hdr + plen]))
             crc.accumulate(bytes((known[0],)))
@@ -169,3 +176,36 @@ class FrameParser:
             c.by_id[msg_id] = c.by_id.get(msg_id, 0) + 1
             out.append((spec, sysid, compid, spec.struct.unpack(payload)))
         return out
+
+
+def _complete_frame_after(buf: bytearray) -> bool:
+    """True if a whole frame with a valid CRC starts somewhere after ``buf[0]``."""
+    i = 0
+    n = len(buf)
+    while True:
+        j1, j2 = buf.find(b"\xfd", i + 1), buf.find(b"\xfe", i + 1)
+        i = min((x for x in (j1, j2) if x >= 0), default=-1)
+        if i < 0:
+            return False
+        v2 = buf[i] == STX_V2
+        hdr = 10 if v2 else 6
+        if n - i < hdr + 2:
+            return False
+        plen = buf[i + 1]
+        if v2:
+            if buf[i + 2] & ~0x01:
+                continue
+            msg_id = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+            signed = buf[i + 2] & 0x01
+        else:
+            msg_id, signed = buf[i + 5], 0
+        known = _KNOWN.get(msg_id)
+        if known is None or plen > known[1]:
+            continue
+        end = i + hdr + plen
+        if end + 2 + (13 if signed else 0) > n:
+            continue
+        crc = x25crc(bytes(buf[i + 1:end]))
+        crc.accumulate(bytes((known[0],)))
+        if crc.crc == (buf[end] | (buf[end + 1] << 8)):
+            return True

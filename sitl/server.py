@@ -70,7 +70,7 @@ def _recv_spin(conn: socket.socket, spins: int = SPIN_POLLS) -> bytes:
             try:
                 return conn.recv(65536)
             except BlockingIOError:
-                pass
+                os.sched_yield()  # let the peer run if it shares our core
         conn.setblocking(True)
         return conn.recv(65536)
     except OSError:
@@ -97,6 +97,8 @@ class SitlServer:
         self._pending_out = None  # the StepOutput whose HIL_SENSOR awaits an answer
         self._truth_file = self._events_file = None
         self._next_truth_us = 0
+        self._reported = (0, 0, 0)
+        self._next_report_us = 0
         if cfg.log_dir is not None:
             cfg.log_dir.mkdir(parents=True, exist_ok=True)
             self._truth_file = open(cfg.log_dir / "truth.csv", "w", buffering=1 << 16)
@@ -219,6 +221,7 @@ class SitlServer:
                 continue
             out = self.sim.advance(cmd)
             self.exchanges += 1
+            self._report_bad_input()
             for ev in out.events:
                 d = ev.to_json_dict()
                 self._broadcast(d)
@@ -236,6 +239,20 @@ class SitlServer:
                 break
             self._send_sensor(out)
         return self.finish()
+
+    def _report_bad_input(self) -> None:
+        """Log clamped actuator values and dropped frames, at most once per sim second."""
+        if self.sim.time_us < self._next_report_us:
+            return
+        c = self.parser.counters
+        now = (self.sim.clamped_commands, c.bad_crc, c.garbage_bytes)
+        if now != self._reported:
+            d = [a - b for a, b in zip(now, self._reported)]
+            log.warning("t=%.1f s: %d actuator values clamped (NaN, Inf or outside [0, 1]), "
+                        "%d frames with a bad CRC and %d junk bytes dropped", self.sim.time_us
+                        / 1e6, *d)
+            self._reported = now
+            self._next_report_us = self.sim.time_us + 1_000_000
 
     def _log_truth(self, out) -> None:
         if self._truth_file is None or out.time_us < self._next_truth_us:

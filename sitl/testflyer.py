@@ -32,6 +32,7 @@ class FlyerState:
 
 class TestController:
     """Position hold and waypoint following on ground truth. Pure: dt is passed in."""
+    __test__ = False  # not a pytest class
 
     def __init__(self, hover_throttle: float = 0.42, max_tilt_deg: float = 30.0,
                  max_speed_mps: float = 4.0):
@@ -92,6 +93,7 @@ def mix_quad_x(collective: float, roll: float, pitch: float, yaw: float) -> list
 
 class TestFlyerClient:
     """Connects to a SITL's simulator port and answers every HIL_SENSOR in lockstep."""
+    __test__ = False  # not a pytest class
 
     def __init__(self, host: str, port: int, origin: tuple[float, float, float] | None = None,
                  timeout_s: float = 10.0):

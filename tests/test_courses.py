@@ -30,6 +30,7 @@ OBSTACLE_CLEARANCE_M = 1.5
 MAX_TURN_DEG = 100.0  # between consecutive segments
 MAX_NORMAL_ERROR_DEG = 35.0  # gate normal vs the bisector of the path through it
 MAX_CROSSING_DEG = 55.0  # any segment vs the normal of a gate it passes through
+MAX_CLIMB_DEG = 20.0  # slope of a segment
 FENCE_MARGIN_M = 3.0
 OVERSHOOT_M = 3.0  # straight flight past the finish gate that must stay clear
 STEP_M = 0.1
@@ -142,6 +143,9 @@ def flyability_problems(course: Course) -> list[str]:
     for (a, ia), (b, ib) in zip(pts, pts[1:]):
         name = f"segment {'start' if ia is None else ia}->{ib}"
         clearance(_samples(a, b), {ia, ib} - {None}, name)
+        slope = math.degrees(math.atan2(abs(b[2] - a[2]), np.linalg.norm((b - a)[:2])))
+        if slope > MAX_CLIMB_DEG:
+            problems.append(f"{name}: {slope:.0f} deg slope")
 
     # Past the finish gate.
     (a, _), (b, ib) = pts[-2], pts[-1]
@@ -227,9 +231,18 @@ def test_every_expected_course_is_shipped():
 @pytest.mark.parametrize("path", shipped_courses(), ids=lambda p: p.stem)
 def test_shipped_course_loads(path):
     course = load_course(path)
-    raw = yaml.safe_load(path.read_text())
-    assert raw["schema"] == SCHEMA_VERSION
-    assert course.name == path.stem
+    assert course.source == str(path)
+    # a shipped course is found by its name too, and parse_course gives the same result
+    assert replace(load_course(path.stem), source=str(path)) == course
+    assert parse_course(yaml.safe_load(path.read_text()), str(path)) == course
+
+
+@pytest.mark.parametrize("name", ALL_COURSES)
+def test_course_header(name):
+    path = MISSIONS / f"{name}.yaml"
+    course = load_course(path)
+    assert yaml.safe_load(path.read_text())["schema"] == SCHEMA_VERSION
+    assert course.name == name
     assert course.description and "\n" not in course.description
     assert (course.origin.lat_deg, course.origin.lon_deg, course.origin.alt_m) == \
         (47.397742, 8.545594, 488.0)
@@ -237,10 +250,6 @@ def test_shipped_course_loads(path):
     assert course.fence is not None
     assert point_in_polygon(course.start.north_m, course.start.east_m,
                             course.fence.polygon_ne_m)
-    assert course.source == str(path)
-    # a shipped course is found by its name too
-    assert replace(load_course(path.stem), source=str(path)) == course
-    assert parse_course(raw, str(path)) == course
 
 
 @pytest.mark.parametrize("name", GATE_COURSES)
@@ -688,3 +697,27 @@ def test_cli_check_rejects_invalid_yaml_and_missing_file(tmp_path):
         lines = res.stderr.strip().splitlines()
         assert len(lines) == 1 and path.name in lines[0]
         assert "Traceback" not in res.stdout + res.stderr
+
+
+# --------------------------------------------------------------------------- the docs
+def test_docs_table_matches_the_files():
+    text = (REPO / "docs" / "course-format.md").read_text()
+    rows = {}
+    for line in text.split("## Shipped courses", 1)[1].splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 6 and cells[0] in ALL_COURSES:
+            rows[cells[0]] = cells
+    assert set(rows) == set(ALL_COURSES)
+    for name, (_, _, gates, laps, path, fence) in rows.items():
+        course = load_course(name)
+        assert int(gates.split()[0]) == len(course.gates), name
+        assert int(laps) == course.laps, name
+        poly = np.array(course.fence.polygon_ne_m)
+        assert fence.startswith(f"{np.ptp(poly[:, 0]):.0f} x {np.ptp(poly[:, 1]):.0f} m"), name
+        assert fence.endswith(f"{course.fence.min_alt_m:g}-{course.fence.max_alt_m:g} m"), name
+        if course.gates:
+            assert float(path) == pytest.approx(centre_line_length_m(course), abs=0.1), name
+        else:
+            straight = math.dist((course.start.north_m, course.start.east_m),
+                                 (course.goal.north_m, course.goal.east_m))
+            assert float(path.split()[0]) == pytest.approx(straight, abs=0.1), name

@@ -1,0 +1,101 @@
+"""The SITL's other channels: camera frames in lockstep and the referee's JSON lines."""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+
+import numpy as np
+
+from conftest import REPO, read_json_lines, sitl_process
+from sitl.camera import FrameDecoder
+from sitl.testflyer import TestFlyerClient
+
+
+def _read_hello(sock: socket.socket) -> tuple[dict, bytes]:
+    buf = b""
+    while b"\n" not in buf:
+        buf += sock.recv(4096)
+    line, rest = buf.split(b"\n", 1)
+    return json.loads(line), rest
+
+
+def test_camera_frames_arrive_in_lockstep_stamped_with_sim_time():
+    with sitl_process("--duration", "2") as (proc, port):
+        cam = socket.create_connection(("127.0.0.1", port + 40), timeout=10)
+        hello, rest = _read_hello(cam)
+        kinds = {s["kind"]: s for s in hello["streams"]}
+        assert kinds["rgb"]["width_px"] == 320 and kinds["depth"]["width_px"] == 256
+        dec = FrameDecoder()
+        frames = dec.feed(rest)
+        flyer = TestFlyerClient("127.0.0.1", port)
+        sensor_times = []
+        while flyer.wait_sensor():
+            sensor_times.append(flyer.st.time_us)
+            # Lockstep: every frame stamped up to this sensor time is already on the wire.
+            cam.settimeout(0.5)
+            due_rgb = int(flyer.st.time_us // (1e6 / 30)) + 1
+            while sum(f.kind == "rgb" for f in frames) < due_rgb:
+                frames += dec.feed(cam.recv(1 << 20))
+            flyer.send_motors([0.0] * 4)
+        proc.wait(timeout=20)
+    rgb = [f for f in frames if f.kind == "rgb"]
+    depth = [f for f in frames if f.kind == "depth"]
+    assert rgb[0].data.shape == (240, 320, 3) and rgb[0].data.dtype == np.uint8
+    assert depth[0].data.shape == (144, 256) and depth[0].data.dtype == np.float32
+    rgb_dt = np.diff([f.time_us for f in rgb]) / 1e6
+    assert np.allclose(rgb_dt, 1 / 30, atol=0.004)  # 30 Hz of sim time
+    assert 13 <= len(depth) / 2.0 <= 17  # 15 Hz over 2 s
+    assert set(f.time_us for f in frames) <= set([0] + sensor_times)
+    # The racer starts on the ground looking at gate 0: orange gate pixels are in view.
+    img = rgb[0].data.astype(int)
+    orange = (img[..., 2] > 180) & (img[..., 1] > 60) & (img[..., 1] < 170) & (img[..., 0] < 80)
+    assert orange.sum() > 50
+
+
+def test_referee_channel_streams_events_and_result(tmp_path):
+    with sitl_process("--duration", "3", log_dir=tmp_path) as (proc, port):
+        ref = socket.create_connection(("127.0.0.1", port + 80), timeout=10)
+        flyer = TestFlyerClient("127.0.0.1", port)
+        while flyer.wait_sensor():
+            # Full throttle straight up: lift-off starts the race clock.
+            flyer.send_motors([0.6] * 4)
+        events = read_json_lines(ref, "result")
+        proc.wait(timeout=20)
+    kinds = [e["event"] for e in events]
+    assert kinds[0] == "hello" and "race_start" in kinds and kinds[-1] == "result"
+    result = events[-1]
+    for key in ("course", "completed", "gates_passed", "gates_total", "gates_missed",
+                "collisions", "lap_times_s", "race_time_s"):
+        assert key in result
+    saved = json.loads((tmp_path / "result.json").read_text())
+    assert saved["gates_total"] == result["gates_total"]
+    lines = (tmp_path / "events.jsonl").read_text().splitlines()
+    assert any(json.loads(x)["event"] == "race_start" for x in lines)
+    truth = (tmp_path / "truth.csv").read_text().splitlines()
+    assert truth[0].startswith("time_s,north_m") and len(truth) > 100
+
+
+def test_demo_exits_zero_and_leaves_no_process():
+    r = subprocess.run([sys.executable, "-m", "sitl.cli", "--demo"], cwd=REPO,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "referee verdict" in r.stdout and "gates_passed" in r.stdout
+    assert "completed        True" in r.stdout
+    assert "Traceback" not in r.stderr
+    ps = subprocess.run(["pgrep", "-f", "sitl.cli --course"], capture_output=True, text=True)
+    assert ps.stdout.strip() == ""
+
+
+def test_bad_inputs_give_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "sensors.yaml"
+    bad.write_text("gyro_noise_density: -1\n")
+    cases = [["--airframe", "nope"], ["--course", "no-such-course"],
+             ["--sensors", str(bad)], ["--physics-hz", "300"], ["--imu-hz", "300"]]
+    for args in cases:
+        r = subprocess.run([sys.executable, "-m", "sitl.cli", *args], cwd=REPO,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+        assert "Traceback" not in r.stderr
