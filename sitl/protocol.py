@@ -13,6 +13,8 @@ counted and dropped.
 """
 from __future__ import annotations
 
+import os
+import socket
 import struct
 from dataclasses import dataclass, field
 
@@ -209,3 +211,20 @@ def _complete_frame_after(buf: bytearray) -> bool:
         crc.accumulate(bytes((known[0],)))
         if crc.crc == (buf[end] | (buf[end + 1] << 8)):
             return True
+
+
+def recv_spin(conn: socket.socket, spins: int = 300) -> bytes:
+    """recv that polls briefly before it blocks. A lockstep peer answers within tens of
+    microseconds; polling for that long avoids a sleep and wake-up on each exchange, which on
+    a virtual machine costs more than the answer itself. b"" means the peer is gone."""
+    try:
+        conn.setblocking(False)
+        for _ in range(spins):
+            try:
+                return conn.recv(65536)
+            except BlockingIOError:
+                os.sched_yield()  # let the peer run if it shares our core
+        conn.setblocking(True)
+        return conn.recv(65536)
+    except OSError:
+        return b""

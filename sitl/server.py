@@ -29,13 +29,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sitl.link import MAV_MODE_FLAG_SAFETY_ARMED, HilEncoder
-from sitl.protocol import HEARTBEAT, HIL_ACTUATOR_CONTROLS, FrameParser
+from sitl.protocol import HEARTBEAT, HIL_ACTUATOR_CONTROLS, FrameParser, recv_spin
 from sitl.sim import Simulation
 
 log = logging.getLogger("mavrace.sitl")
 
 SIM_PORT_BASE, CAMERA_PORT_BASE, REFEREE_PORT_BASE = 4560, 4600, 4640
-SPIN_POLLS = 300  # about 100 us of polling before a blocking recv
 
 
 @dataclass(frozen=True)
@@ -58,23 +57,6 @@ def _listen(host: str, port: int) -> socket.socket:
     s.listen(4)
     s.setblocking(False)
     return s
-
-
-def _recv_spin(conn: socket.socket, spins: int = SPIN_POLLS) -> bytes:
-    """recv that polls briefly before it blocks. A lockstep peer answers within tens of
-    microseconds; polling for that long avoids a sleep and wake-up on each exchange, which on
-    a virtual machine costs more than the answer itself. b"" means the peer is gone."""
-    try:
-        conn.setblocking(False)
-        for _ in range(spins):
-            try:
-                return conn.recv(65536)
-            except BlockingIOError:
-                os.sched_yield()  # let the peer run if it shares our core
-        conn.setblocking(True)
-        return conn.recv(65536)
-    except OSError:
-        return b""
 
 
 class SitlServer:
@@ -191,7 +173,7 @@ class SitlServer:
     def _await_actuators(self) -> list[float] | None:
         """Block until the flyer answers; None if it went away."""
         while self.flyer is not None:
-            data = _recv_spin(self.flyer)
+            data = recv_spin(self.flyer)
             if not data:
                 log.info("flyer disconnected")
                 self._drop_flyer()

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from missions.frames import GRAVITY_MPS2, quat_to_rotmat
-from sitl.server import _recv_spin
 from sitl.protocol import (HIL_ACTUATOR_CONTROLS, HIL_SENSOR, HIL_STATE_QUATERNION,
-                           FastCodec, FrameParser)
+                           FastCodec, FrameParser, recv_spin)
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 
@@ -109,7 +108,7 @@ class TestFlyerClient:
     def wait_sensor(self) -> bool:
         """Read until the next HIL_SENSOR; False when the SITL closed the link."""
         while True:
-            data = _recv_spin(self.sock)
+            data = recv_spin(self.sock)
             if not data:
                 return False
             got = False
