@@ -591,7 +591,7 @@ class Referee:
                 d2 = np.einsum("ij,ij->i", dp, dp)
                 for i in np.flatnonzero(d2 < reach2).tolist():
                     self._hit(f"drone {i}", time_us, speed, p, ev)
-        if p[2] > -r and (abs(v[2]) > self.max_ground_vertical_mps
+        if p[2] > -r and (v[2] > self.max_ground_vertical_mps
                           or math.hypot(v[0], v[1]) > self.max_ground_horizontal_mps):
             self._hit(GROUND, time_us, speed, p, ev)
 

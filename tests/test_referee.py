@@ -471,5 +471,10 @@ def test_referee_agrees_with_the_cases(case):
 
 
 def test_fast_climb_away_from_the_ground_is_a_take_off_not_a_collision():
+    ref, _ = make_referee(make_course([(10, 0, -2, 0)]))
+    events, t = hold(ref, (0, 0, 0), 0, 1.0, on_ground=True)
+    events, _ = fly(ref, [(0, 0, 0), (0, 0, -4)], 3.0, t0_us=t + DT_US,
+                    on_ground=on_ground_flag)
+    assert kinds(events, RACE_START) and kinds(events, COLLISION) == []
     assert not ground_impact((0, 0, -0.05), (0, 0, -3.0), 0.15)  # climbing at 3 m/s
     assert ground_impact((0, 0, -0.05), (0, 0, 3.0), 0.15)  # sinking at 3 m/s
