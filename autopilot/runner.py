@@ -1,0 +1,84 @@
+"""The in-process runner: the simulator and the autopilot stepped in one process, no sockets.
+
+It exists for tests, evaluation and the genetic algorithm. The simulator's sensor messages
+are encoded to MAVLink bytes exactly as the SITL server sends them, and the autopilot's
+HIL_ACTUATOR_CONTROLS bytes are parsed exactly as the server parses them, so for the same
+seed this path and the socket path (``mavrace-sitl`` + ``mavrace-autopilot``) produce the same
+trajectory bit for bit. Only the transport differs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from autopilot.mission import Mission, race_mission_from_course
+from autopilot.params import ParamStore
+from autopilot.simlink import HilDecoder, SensorCycle
+from autopilot.vehicle import Autopilot
+from missions.course import Course
+from sitl.airframe import Airframe
+from sitl.link import MAV_MODE_FLAG_SAFETY_ARMED, HilEncoder
+from sitl.protocol import HIL_ACTUATOR_CONTROLS, FrameParser
+from sitl.sim import SimConfig, Simulation, StepOutput
+
+
+@dataclass
+class RunRecord:
+    """What a run leaves behind: the referee's events and result, and a trajectory sample."""
+    events: list = field(default_factory=list)
+    truth: list = field(default_factory=list)  # (time_s, north, east, down, speed)
+
+
+class InProcessRunner:
+    def __init__(self, course: Course, airframe: Airframe, sim_config: SimConfig | None = None,
+                 params: ParamStore | None = None, mission: Mission | None = None,
+                 log_dir=None, record_every: int = 25):
+        self.sim = Simulation(course, airframe, sim_config or SimConfig())
+        self.encoder = HilEncoder(course.origin)
+        self.decoder = HilDecoder()
+        self.server_parser = FrameParser([HIL_ACTUATOR_CONTROLS])
+        self.params = params or ParamStore()
+        self.autopilot = Autopilot(self.params, log_dir=log_dir)
+        self.autopilot.set_origin(course.origin.lat_deg, course.origin.lon_deg,
+                                  course.origin.alt_m)
+        self.autopilot.set_mission(mission or race_mission_from_course(course))
+        self.record = RunRecord()
+        self._record_every = record_every
+        self._n = 0
+        self.out: StepOutput = self.sim.first_output()
+
+    @property
+    def time_s(self) -> float:
+        return self.sim.time_us / 1e6
+
+    def step(self) -> SensorCycle | None:
+        """One lockstep exchange: sensors to the autopilot, its motors to the simulator."""
+        cycles = self.decoder.feed(self.encoder.encode(self.out))
+        motors = [0.0, 0.0, 0.0, 0.0]
+        cycle = None
+        for cycle in cycles:
+            act = self.autopilot.step(cycle)
+            wire = self.decoder.actuator_bytes(cycle.time_us, act.motors, act.armed)
+            for _spec, _s, _c, v in self.server_parser.feed(wire):
+                motors = list(v[2:6]) if v[18] & MAV_MODE_FLAG_SAFETY_ARMED else [0.0] * 4
+        self.out = self.sim.advance(motors)
+        for ev in self.out.events:
+            self.record.events.append(ev.to_json_dict())
+        self._n += 1
+        if self._n % self._record_every == 0:
+            st = self.out.state
+            v = st.velocity_ned_mps
+            self.record.truth.append((st.time_us / 1e6, *map(float, st.position_ned_m),
+                                      float((v @ v) ** 0.5)))
+        return cycle
+
+    def run_until(self, predicate, timeout_s: float) -> bool:
+        """Step until ``predicate()`` is true or ``timeout_s`` of sim time has passed."""
+        end = self.sim.time_us + int(timeout_s * 1e6)
+        while self.sim.time_us < end:
+            self.step()
+            if predicate():
+                return True
+        return False
+
+    def close(self) -> None:
+        self.autopilot.close()
