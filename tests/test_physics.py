@@ -5,7 +5,6 @@ lag, wind drag, determinism, and recovery from a diverged integration.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import shutil
 import subprocess

@@ -24,7 +24,8 @@ REST_FORCE = np.array([0.0, 0.0, -GRAVITY_MPS2])
 def truth(t_us: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0),
           rates=(0.0, 0.0, 0.0), force=REST_FORCE, motor_current_a=0.0) -> TrueState:
     return TrueState(
-        time_us=int(t_us), position_ned_m=np.array(pos, float), velocity_ned_mps=np.array(vel, float),
+        time_us=int(t_us), position_ned_m=np.array(pos, float),
+        velocity_ned_mps=np.array(vel, float),
         quat_wxyz=np.array(quat, float), rates_frd_radps=np.array(rates, float),
         specific_force_frd_mps2=np.array(force, float), motor_rpm=np.zeros(4),
         motor_current_a=np.full(4, float(motor_current_a)), on_ground=True)

@@ -99,3 +99,32 @@ def test_bad_inputs_give_one_line_and_exit_2(tmp_path):
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
         assert "Traceback" not in r.stderr
+
+
+def _fly_gates_over_tcp(log_dir, seed: str) -> str:
+    """The built-in test flyer through circle8 for 12 s of sim time; returns truth.csv."""
+    from missions.course import load_course
+    from sitl.demo import gate_plan
+    from sitl.testflyer import TestController
+    course = load_course("circle8")
+    plan = gate_plan(course)
+    o = course.origin
+    with sitl_process("--duration", "12", "--seed", seed, log_dir=log_dir) as (proc, port):
+        flyer = TestFlyerClient("127.0.0.1", port, origin=(o.lat_deg, o.lon_deg, o.alt_m))
+        ctl, i = TestController(max_speed_mps=5.0), 0
+        while flyer.wait_sensor():
+            if not flyer.have_state:
+                flyer.send_motors([0.0] * 4, armed=False)
+                continue
+            if np.linalg.norm(plan[i] - flyer.st.position_ned_m) < 0.7:
+                i = min(i + 1, len(plan) - 1)
+            flyer.send_motors(ctl.update(flyer.st, plan[i], 0.0, 1 / 250))
+        proc.wait(timeout=20)
+    return (log_dir / "truth.csv").read_text()
+
+
+def test_same_seed_same_trajectory_over_tcp(tmp_path):
+    a = _fly_gates_over_tcp(tmp_path / "a", "7")
+    b = _fly_gates_over_tcp(tmp_path / "b", "7")
+    assert len(a.splitlines()) > 500
+    assert a == b

@@ -8,7 +8,7 @@
 <fdm_config name="racer5" version="2.0" release="BETA">
   <fileheader>
     <author>mavrace</author>
-    <description>5-inch racing quadrotor, quad-X, 0.8 kg, thrust-to-weight about 4.5</description>
+    <description>5-inch racing quadrotor, quad-X, 0.8 kg, static thrust-to-weight about 6.5</description>
   </fileheader>
 
   <metrics>

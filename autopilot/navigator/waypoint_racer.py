@@ -1,0 +1,317 @@
+"""The baseline waypoint racer: flies a race mission through the mapped gate centres.
+
+The path. Each section ends at a gate: section ``i`` runs from gate ``i - 1`` (or, for the
+first section flown, from where the vehicle is when the racer takes over) to gate ``i``. It is
+a cubic Hermite curve through the two gate centres with tangents along the gate normals
+(``RACE_TAN_GAIN`` times the distance between the gates long), so the vehicle crosses every
+gate along its normal, centred on the mapped opening, and the path is C1 from gate to gate.
+A gain of 1 gives near-circular arcs on a circular course (the Hermite tangent of a circular
+arc of angle theta and chord D is 4 tan(theta / 4) R, 1.04 D at 45 degrees).
+
+The setpoint. Position: the vehicle's projection onto the path. Velocity feed-forward: the
+path tangent times the speed of a profile that stays under the section's ``vel_max``, keeps the
+lateral acceleration ``v^2 kappa`` under its ``acc_max``, brakes at ``acc_max`` for what comes
+(including the next section's entry speed) and ramps up at ``acc_max``. Acceleration
+feed-forward: centripetal plus tangential. Yaw: the direction of travel a little ahead.
+``max_speed_mps`` / ``max_accel_mps2`` carry the section's limits to the controller.
+
+Gate advance, judged from the estimate and the map only (never ground truth): the current
+gate is done when the vehicle crosses its mapped plane forward (``s = n . (p - c)`` goes from
+negative to non-negative) within ``max(w, h) / 2 + PASS_WINDOW_M`` of the mapped centre, or
+comes within the section's acceptance distance ``acc_dist`` of the centre. A vehicle that has
+reached the end of the section beyond the plane without either (the map was far off) moves on
+and lists the gate in ``items_missed``. After the last gate of the last lap the racer is
+finished: it brakes along its direction of travel at the last section's ``acc_max`` and holds
+where it stopped, facing the way it flew (the commander lands it).
+
+Sections (the vel / acc / dist triple per gate that the genetic algorithm of seeds 000 and 001
+tunes, Eq. 5) default to ``RACE_VEL_MAX``, ``RACE_ACC_MAX`` and ``RACE_ACC_RAD`` for every
+gate, read live from the parameters, and can be replaced at any time with
+:meth:`WaypointRacer.set_sections`.
+
+Map noise. With the godrones map (centres off by ~1 m, yaw by ~10 deg) the racer flies the
+mapped centre: gates whose true opening (less the collision radius) does not contain the mapped
+centre's line are missed or struck; no setting of this racer fixes that (the vision racer
+does). Long straight approaches (``RACE_TAN_GAIN``) keep the crossing near-perpendicular to the
+true gate despite the yaw error.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from autopilot.messages import Setpoint, TrajectorySetpoint, VehicleEstimate
+from autopilot.mission import RaceGate, RaceMission
+from autopilot.navigator.base import (Navigator, NavigatorError, NavContext, NavProgress,
+                                      WAYPOINT_RACER_ID)
+from autopilot.navigator.paths import PathFollower, SampledPath, speed_profile
+from autopilot.params import ParamStore, declare
+from missions.frames import quat_to_euler
+
+RACE_VEL_MAX = declare("RACE_VEL_MAX", 7.0, unit="m/s", min=0.5, max=40.0,
+                       description="Maximum speed of each race section unless set per section "
+                                   "(the GA's vel)")
+RACE_ACC_MAX = declare("RACE_ACC_MAX", 4.0, unit="m/s^2", min=0.5, max=40.0,
+                       description="Maximum acceleration of each race section unless set per "
+                                   "section: lateral, braking and speed-up (the GA's acc)")
+RACE_ACC_RAD = declare("RACE_ACC_RAD", 0.5, unit="m", min=0.0, max=40.0,
+                       description="Acceptance distance of each race section unless set per "
+                                   "section: a gate this close to its mapped centre is done "
+                                   "(the GA's dist)")
+RACE_TAN_GAIN = declare("RACE_TAN_GAIN", 1.0, min=0.2, max=3.0,
+                        description="Length of the path tangent at each gate, times the "
+                                    "distance between the gates (longer: straighter through "
+                                    "the gates, tighter between them)")
+
+PASS_WINDOW_M = 2.0  # a plane crossing this far beyond the mapped opening still counts
+_PATH_SAMPLES = 160
+_YAW_LOOKAHEAD_S = 0.3  # yaw faces the path this far ahead (at the commanded speed)
+_MIN_SPEED_FOR_TANGENT_MPS = 1.0  # below this, the first section starts along the chord
+
+
+@dataclass(frozen=True)
+class SectionParams:
+    """The limits of one race section (the leg that ends at a gate)."""
+    vel_max_mps: float
+    acc_max_mps2: float
+    acc_dist_m: float  # acceptance distance to the mapped gate centre
+
+    def __post_init__(self):
+        for name in ("vel_max_mps", "acc_max_mps2"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise NavigatorError(f"SectionParams.{name} must be finite and > 0, got {v!r}")
+        if not (math.isfinite(self.acc_dist_m) and self.acc_dist_m >= 0):
+            raise NavigatorError(f"SectionParams.acc_dist_m must be finite and >= 0, "
+                                 f"got {self.acc_dist_m!r}")
+
+    @classmethod
+    def from_params(cls, params: ParamStore) -> "SectionParams":
+        return cls(float(params[RACE_VEL_MAX]), float(params[RACE_ACC_MAX]),
+                   float(params[RACE_ACC_RAD]))
+
+
+def gate_section_path(start_ned_m: np.ndarray, start_dir: np.ndarray, gate: RaceGate,
+                      tan_gain: float) -> SampledPath:
+    """The Hermite section from ``start`` (leaving along unit ``start_dir``) to the centre of
+    ``gate`` (arriving along its normal)."""
+    p0 = np.asarray(start_ned_m, float)
+    p1 = gate.position_ned_m
+    d = max(float(np.linalg.norm(p1 - p0)), 0.05)
+    return SampledPath.hermite(p0, tan_gain * d * start_dir, p1, tan_gain * d * gate.normal_ned,
+                               _PATH_SAMPLES)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / float(np.linalg.norm(v))
+
+
+class WaypointRacer(Navigator):
+    """Gate-centre racer with per-section vel / acc / dist. See the module docstring."""
+    name = "waypoint"
+    nav_id = WAYPOINT_RACER_ID
+
+    def __init__(self, sections: Sequence[SectionParams] | None = None):
+        self._sections: tuple[SectionParams, ...] | None = None
+        self.set_sections(sections)
+        self._gate_paths: dict[int, SampledPath] = {}
+        self._entry_speed: dict[tuple, float] = {}
+        self._race_key: tuple | None = None
+        self._start_progress = NavProgress()
+        self._clear()
+
+    # ----------------------------------------------------------------- configuration
+    def set_sections(self, sections: Sequence[SectionParams] | None) -> None:
+        """Per-gate section limits (one per gate, in gate order), or None for the
+        parameter defaults. Takes effect at the next update."""
+        if sections is None:
+            self._sections = None
+            return
+        secs = tuple(sections)
+        if not secs or not all(isinstance(s, SectionParams) for s in secs):
+            raise NavigatorError("sections must be a non-empty sequence of SectionParams")
+        if self._race_key is not None and len(secs) != self._race_key[1]:
+            raise NavigatorError(f"{len(secs)} sections given for {self._race_key[1]} gates")
+        self._sections = secs
+
+    def sections(self, n_gates: int, params: ParamStore) -> tuple[SectionParams, ...]:
+        """The section limits in force for a race of ``n_gates`` gates."""
+        if self._sections is not None:
+            if len(self._sections) != n_gates:
+                raise NavigatorError(f"{len(self._sections)} sections set for {n_gates} gates")
+            return self._sections
+        return (SectionParams.from_params(params),) * n_gates
+
+    # ----------------------------------------------------------------- Navigator
+    def reset(self, now_us: int, est: VehicleEstimate,
+              progress: NavProgress | None = None) -> None:
+        self._clear()
+        self._start_progress = progress or NavProgress()
+        p = self._start_progress
+        self._gate, self._lap, self._finished = p.item_index, p.lap, p.finished
+        self._reached, self._missed = list(p.items_reached), list(p.items_missed)
+        self._last_us = int(now_us)
+        self._yaw = quat_to_euler(est.quat_wxyz)[2]
+
+    def progress(self) -> NavProgress:
+        return NavProgress(item_index=self._gate, lap=self._lap, laps=self._laps,
+                           items_per_lap=self._n, finished=self._finished,
+                           items_reached=tuple(self._reached), items_missed=tuple(self._missed))
+
+    def update(self, now_us: int, est: VehicleEstimate, ctx: NavContext) -> Setpoint:
+        race = ctx.mission.race
+        if race is None or not race.gates:
+            raise NavigatorError("the waypoint racer needs a race mission with gates")
+        self._bind(race, ctx.params)
+        if not (0 <= self._gate < self._n and 0 <= self._lap < self._laps):
+            raise NavigatorError(f"progress (gate {self._gate}, lap {self._lap}) is outside "
+                                 f"a race of {self._n} gates x {self._laps} laps")
+        dt_s = max(now_us - self._last_us, 0) * 1e-6 if self._last_us is not None else 0.0
+        self._last_us = int(now_us)
+        p = np.asarray(est.position_ned_m, float)
+        v = np.asarray(est.velocity_ned_mps, float)
+        secs = self.sections(self._n, ctx.params)
+        if not self._finished:
+            if self._follower is None:
+                self._start_section_from_state(race, p, v, secs)
+            self._check_gate(race, p, secs)
+        if self._finished:
+            return self._hold(p, v, dt_s, secs[-1])
+        return self._track(race, p, dt_s, secs)
+
+    # ----------------------------------------------------------------- internals
+    def _clear(self) -> None:
+        self._gate = self._lap = 0
+        self._finished = False
+        self._reached: list[int] = []
+        self._missed: list[int] = []
+        self._follower: PathFollower | None = None
+        self._plane_prev: float | None = None
+        self._brake: PathFollower | None = None
+        self._last_us: int | None = None
+        self._yaw = 0.0
+        self._limits: tuple | None = None
+        if self._race_key is None:
+            self._n, self._laps = 0, 1
+
+    def _bind(self, race: RaceMission, params: ParamStore) -> None:
+        """Cache the gate-to-gate paths of this race (rebuilt if the race or the tangent gain
+        changes)."""
+        key = (id(race), len(race.gates), race.laps, float(params[RACE_TAN_GAIN]))
+        if key == self._race_key:
+            return
+        self._race_key, self._n, self._laps = key, len(race.gates), race.laps
+        self._gate_paths.clear()
+        self._entry_speed.clear()
+        self._tan_gain = key[3]
+
+    def _gate_path(self, race: RaceMission, i: int) -> SampledPath:
+        """The section from gate i - 1 (cyclically) to gate i."""
+        path = self._gate_paths.get(i)
+        if path is None:
+            prev = race.gates[i - 1]
+            path = gate_section_path(prev.position_ned_m, prev.normal_ned, race.gates[i],
+                                     self._tan_gain)
+            self._gate_paths[i] = path
+        return path
+
+    def _is_last(self) -> bool:
+        return self._gate == self._n - 1 and self._lap == self._laps - 1
+
+    def _next_entry_speed(self, race: RaceMission, secs) -> float:
+        """Speed allowed at the start of the next section (its profile, braking to its own
+        end at its vel_max): what the current section must brake to by the gate."""
+        if self._is_last():
+            return secs[self._gate].vel_max_mps  # the race ends at the gate: no braking
+        j = (self._gate + 1) % self._n
+        key = (j, secs[j])
+        got = self._entry_speed.get(key)
+        if got is None:
+            sp = secs[j]
+            got = float(speed_profile(self._gate_path(race, j), sp.vel_max_mps,
+                                      sp.acc_max_mps2, sp.vel_max_mps)[0])
+            self._entry_speed[key] = got
+        return got
+
+    def _start_section_from_state(self, race: RaceMission, p, v, secs) -> None:
+        """The first section flown after a reset: from the vehicle, along its velocity."""
+        gate = race.gates[self._gate]
+        vh = np.array([v[0], v[1], 0.0])
+        if np.linalg.norm(vh) >= _MIN_SPEED_FOR_TANGENT_MPS:
+            d0 = _unit(vh)
+        else:
+            chord = gate.position_ned_m - p
+            d0 = _unit(chord) if np.linalg.norm(chord) > 1e-6 else gate.normal_ned
+        path = gate_section_path(p, d0, gate, self._tan_gain)
+        speed0 = max(float(v @ path.tangent(0.0)), 0.0)
+        self._begin(race, path, secs, speed0)
+
+    def _begin(self, race: RaceMission, path: SampledPath, secs, speed0: float) -> None:
+        sec = secs[self._gate]
+        v_end = self._next_entry_speed(race, secs)
+        self._follower = PathFollower(path, sec.vel_max_mps, sec.acc_max_mps2, v_end, speed0)
+        self._limits = (sec, v_end)
+        self._plane_prev = None
+
+    def _check_gate(self, race: RaceMission, p: np.ndarray, secs) -> None:
+        gate = race.gates[self._gate]
+        rel = p - gate.position_ned_m
+        s_now = float(gate.normal_ned @ rel)
+        passed = False
+        if self._plane_prev is not None and self._plane_prev < 0.0 <= s_now:
+            in_plane = rel - s_now * gate.normal_ned  # close enough to the crossing point
+            window = max(gate.width_m, gate.height_m) / 2 + PASS_WINDOW_M
+            passed = float(np.linalg.norm(in_plane)) <= window
+        reached = float(np.linalg.norm(rel)) <= secs[self._gate].acc_dist_m
+        overshot = s_now >= 0.0 and self._follower.path.length_m - self._follower.s_m < 0.05
+        self._plane_prev = s_now
+        if passed or reached:
+            self._advance(race, secs, missed=False)
+        elif overshot:
+            self._advance(race, secs, missed=True)
+
+    def _advance(self, race: RaceMission, secs, missed: bool) -> None:
+        (self._missed if missed else self._reached).append(self._gate)
+        speed = self._follower.speed_mps
+        if self._is_last():
+            self._finished = True
+            return
+        self._gate += 1
+        if self._gate == self._n:
+            self._gate, self._lap = 0, self._lap + 1
+        self._begin(race, self._gate_path(race, self._gate), secs, speed)
+
+    def _track(self, race: RaceMission, p: np.ndarray, dt_s: float, secs) -> Setpoint:
+        sec = secs[self._gate]
+        f = self._follower
+        v_end = self._next_entry_speed(race, secs)
+        if self._limits != (sec, v_end):  # section params changed at runtime
+            f.set_limits(sec.vel_max_mps, sec.acc_max_mps2, v_end)
+            self._limits = (sec, v_end)
+        out = f.update(p, dt_s)
+        ahead = f.path.tangent(out.s_m + out.speed_mps * _YAW_LOOKAHEAD_S)
+        if math.hypot(ahead[0], ahead[1]) > 0.2:
+            self._yaw = math.atan2(ahead[1], ahead[0])
+        return Setpoint(trajectory=TrajectorySetpoint(
+            position_ned_m=out.position_ned_m, velocity_ned_mps=out.velocity_ned_mps,
+            acceleration_ned_mps2=out.acceleration_ned_mps2, yaw_rad=self._yaw,
+            max_speed_mps=sec.vel_max_mps, max_accel_mps2=sec.acc_max_mps2))
+
+    def _hold(self, p: np.ndarray, v: np.ndarray, dt_s: float, sec: SectionParams) -> Setpoint:
+        """Brake along the direction of travel, then hold where stopped."""
+        if self._brake is None:
+            speed = float(np.linalg.norm(v))
+            if self._follower is not None:
+                speed = max(min(speed, self._follower.speed_mps), 0.0)
+            direction = _unit(v) if np.linalg.norm(v) > 1e-3 else np.array([1.0, 0.0, 0.0])
+            dist = speed * speed / (2 * sec.acc_max_mps2) + 0.01
+            self._brake = PathFollower(SampledPath.line(p, p + dist * direction),
+                                       max(speed, 0.1), sec.acc_max_mps2, 0.0, speed)
+        out = self._brake.update(p, dt_s)
+        return Setpoint(trajectory=TrajectorySetpoint(
+            position_ned_m=out.position_ned_m, velocity_ned_mps=out.velocity_ned_mps,
+            acceleration_ned_mps2=out.acceleration_ned_mps2, yaw_rad=self._yaw,
+            max_speed_mps=sec.vel_max_mps, max_accel_mps2=sec.acc_max_mps2))
