@@ -128,3 +128,25 @@ def test_same_seed_same_trajectory_over_tcp(tmp_path):
     b = _fly_gates_over_tcp(tmp_path / "b", "7")
     assert len(a.splitlines()) > 500
     assert a == b
+
+
+def test_instance_n_serves_on_4560_plus_n():
+    import time
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--instance", "7", "--duration",
+                             "1"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        t0 = time.monotonic()
+        while True:
+            try:
+                flyer = TestFlyerClient("127.0.0.1", 4567, timeout_s=1.0)
+                break
+            except OSError:
+                assert time.monotonic() - t0 < 20 and proc.poll() is None
+                time.sleep(0.1)
+        while flyer.wait_sensor():
+            flyer.send_motors([0.0] * 4)
+        assert proc.wait(timeout=20) == 0
+        assert b"tcp:127.0.0.1:4567" in proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
