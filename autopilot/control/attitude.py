@@ -20,11 +20,11 @@ import math
 from autopilot.control.quat import dcm_z, from_two_vectors, qconj, qmul, world_z_in_body
 from autopilot.params import ParamStore, declare
 
-MC_ROLL_P = declare("MC_ROLL_P", 7.0, unit="1/s", min=0.0, max=20.0,
+MC_ROLL_P = declare("MC_ROLL_P", 9.0, unit="1/s", min=0.0, max=20.0,
                     description="Roll attitude P gain: rate setpoint per unit attitude error")
-MC_PITCH_P = declare("MC_PITCH_P", 7.0, unit="1/s", min=0.0, max=20.0,
+MC_PITCH_P = declare("MC_PITCH_P", 9.0, unit="1/s", min=0.0, max=20.0,
                      description="Pitch attitude P gain: rate setpoint per unit attitude error")
-MC_YAW_P = declare("MC_YAW_P", 2.8, unit="1/s", min=0.0, max=10.0,
+MC_YAW_P = declare("MC_YAW_P", 4.0, unit="1/s", min=0.0, max=10.0,
                    description="Yaw attitude P gain: rate setpoint per unit attitude error")
 MC_YAW_WEIGHT = declare(
     "MC_YAW_WEIGHT", 0.4, unit="", min=0.0, max=1.0,

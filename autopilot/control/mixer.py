@@ -17,6 +17,9 @@ full-scale differential of one motor's thrust range. The saturation priorities a
 axis* (thrust is given up, in either direction, to keep the roll/pitch torque), then yaw is
 added and desaturated *along the yaw axis* (yaw is dropped first, with a 15 % headroom above
 full scale), and finally thrust may only be *reduced* to absorb what yaw still saturates.
+PX4 finds each desaturation gain with a two-pass approximation; for quad-X the bounds are
+linear in the gain and are solved exactly here, so yaw never cuts into roll or pitch. When
+roll and pitch alone do not fit, both are scaled down together (the tilt direction is kept).
 
 The thrust curve (PX4 ``THR_MDL_FAC``) turns t_i into the motor command u_i::
 
@@ -26,12 +29,13 @@ Identification of k for racer5 (checked by
 ``tests/test_control.py::test_thr_mdl_fac_fits_the_racer5_static_thrust``): JSBSim's static
 thrust of racer5, measured on the ground with the mass raised so that it cannot lift off, is
 0.56/2.30/5.11/8.92/13.63/19.20/25.55/32.64/40.42/48.84 N at u = 0.1, 0.2, ... 1.0. A least
-squares fit of t = T/T(1) over u in [0.15, 1) gives k = 0.88 (rms 0.39 N). The in-flight
-figures 5.1/13.3/22.5/35.9 N at u = 0.3/0.5/0.7/1.0 were taken while climbing (the propeller's
-C_T falls with the advance ratio, most at full throttle); fitting them gives k = 0.54 with a
-maximum thrust of 35.9 N, which mis-states the static (hover) curve by up to 12 %. PX4 defines
-THR_MDL_FAC on a static thrust stand, so the default is the static fit, 0.88. camquad's static
-fit is k = 0.76 (its airframe file sets it).
+squares fit of t = T/T(1) over u in [0.15, 1) gives k = 0.88: within 1.2 % of full thrust
+for u >= 0.2 (rms 0.75 %). The figures 5.1/13.3/22.5/35.9 N at u = 0.3/0.5/0.7/1.0 quoted for
+racer5 were taken in free flight, climbing (the propeller's C_T falls with the advance ratio,
+and most at full throttle, where the climb is fastest); fitting them gives k = 0.54 with a
+35.9 N maximum, which is up to 8.8 % of full thrust off the static curve (near hover,
+u = 0.4). PX4 identifies THR_MDL_FAC on a static thrust stand, so the default is the static
+fit, 0.88. camquad's static fit is k = 0.76 (its airframe file sets it).
 """
 from __future__ import annotations
 
@@ -95,30 +99,45 @@ class QuadXMixer:
     # ------------------------------------------------------------------ mixing
     def mix(self, thrust: float, roll: float, pitch: float, yaw: float) -> tuple:
         """Returns the four motor commands u in [0, 1]."""
-        # 1) roll and pitch with thrust; desaturate along thrust (up or down) = airmode RP.
+        # 1) Roll and pitch with thrust. If their spread fits in [0, 1], move along the thrust
+        #    axis until it is inside (up or down: airmode RP); if not, roll and pitch are
+        #    scaled down together about mid thrust (their ratio, the tilt direction, is kept).
         t1 = thrust - roll + pitch
         t2 = thrust + roll - pitch
         t3 = thrust + roll + pitch
         t4 = thrust - roll - pitch
-        g = _thrust_gain(t1, t2, t3, t4, 1.0)
-        t1 += g; t2 += g; t3 += g; t4 += g  # noqa: E702 - four motors, one line
-        g = 0.5 * _thrust_gain(t1, t2, t3, t4, 1.0)
-        t1 += g; t2 += g; t3 += g; t4 += g  # noqa: E702
-        # 2) yaw; desaturate along yaw with a margin above full scale.
-        t1 += yaw; t2 += yaw; t3 -= yaw; t4 -= yaw  # noqa: E702
-        hi = 1.0 + MINIMUM_YAW_MARGIN
-        g = _yaw_gain(t1, t2, t3, t4, hi)
-        t1 += g; t2 += g; t3 -= g; t4 -= g  # noqa: E702
-        g = 0.5 * _yaw_gain(t1, t2, t3, t4, hi)
-        t1 += g; t2 += g; t3 -= g; t4 -= g  # noqa: E702
-        # 3) thrust may only go down now, to take back what yaw left above full scale.
-        g = _thrust_gain(t1, t2, t3, t4, 1.0)
-        if g < 0.0:
+        hi = max(t1, t2, t3, t4)
+        lo = min(t1, t2, t3, t4)
+        spread = hi - lo
+        if spread > 1.0:
+            f = 1.0 / spread
+            r, p = roll * f, pitch * f
+            t1, t2, t3, t4 = 0.5 - r + p, 0.5 + r - p, 0.5 + r + p, 0.5 - r - p
+        elif hi > 1.0:
+            g = 1.0 - hi
+            t1 += g; t2 += g; t3 += g; t4 += g  # noqa: E702 - four motors, one line
+        elif lo < 0.0:
+            g = -lo
             t1 += g; t2 += g; t3 += g; t4 += g  # noqa: E702
-            g = 0.5 * _thrust_gain(t1, t2, t3, t4, 1.0)
-            if g < 0.0:
-                t1 += g; t2 += g; t3 += g; t4 += g  # noqa: E702
-        # 4) clip and see what was actually produced.
+        # 2) Yaw, cut to what fits: every motor in [0, 1 + margin] and a spread <= 1, so that
+        #    step 3 can always take the margin back out of thrust without touching roll/pitch.
+        #    Motors 1, 2 move with +yaw, motors 3, 4 against it.
+        a_hi, a_lo = (t1, t2) if t1 > t2 else (t2, t1)
+        b_hi, b_lo = (t3, t4) if t3 > t4 else (t4, t3)
+        top = 1.0 + MINIMUM_YAW_MARGIN
+        y_max = min(top - a_hi, b_lo, 0.5 * (1.0 - a_hi + b_lo))
+        y_min = max(-a_lo, b_hi - top, 0.5 * (b_hi - a_lo - 1.0))
+        if y_min > y_max:
+            y = 0.0  # roll/pitch already fill the range
+        else:
+            y = y_max if yaw > y_max else (y_min if yaw < y_min else yaw)
+        t1 += y; t2 += y; t3 -= y; t4 -= y  # noqa: E702
+        # 3) Thrust may only go down now, to take the yaw margin back below full scale.
+        hi = max(t1, t2, t3, t4)
+        if hi > 1.0:
+            g = 1.0 - hi
+            t1 += g; t2 += g; t3 += g; t4 += g  # noqa: E702
+        # 4) Clip (rounding only) and see what was actually produced.
         t1 = 0.0 if t1 < 0.0 else (1.0 if t1 > 1.0 else t1)
         t2 = 0.0 if t2 < 0.0 else (1.0 if t2 > 1.0 else t2)
         t3 = 0.0 if t3 < 0.0 else (1.0 if t3 > 1.0 else t3)
@@ -130,44 +149,17 @@ class QuadXMixer:
         self.achieved = (ta, ra, pa, ya)
         self.motor_thrust = (t1, t2, t3, t4)
         dr, dp, dy = roll - ra, pitch - pa, yaw - ya
-        self.sat_pos = (dr > _EPS, dp > _EPS, dy > _EPS)
-        self.sat_neg = (dr < -_EPS, dp < -_EPS, dy < -_EPS)
-        self.thrust_sat = abs(thrust - ta) > _EPS
-        self.saturated = self.thrust_sat or (self.sat_pos != (False, False, False)) or \
-            (self.sat_neg != (False, False, False))
-        f = self.thrust_to_command
-        return (f(t1), f(t2), f(t3), f(t4))
-
-
-def _thrust_gain(t1: float, t2: float, t3: float, t4: float, hi: float) -> float:
-    """PX4 ``computeDesaturationGain`` along the thrust axis (all ones), range [0, hi]."""
-    kmin = kmax = 0.0
-    for t in (t1, t2, t3, t4):
-        if t < 0.0:
-            k = -t
-        elif t > hi:
-            k = hi - t
-        else:
-            continue
-        if k < kmin:
-            kmin = k
-        if k > kmax:
-            kmax = k
-    return kmin + kmax
-
-
-def _yaw_gain(t1: float, t2: float, t3: float, t4: float, hi: float) -> float:
-    """The same along the yaw axis (+1, +1, -1, -1)."""
-    kmin = kmax = 0.0
-    for t, s in ((t1, 1.0), (t2, 1.0), (t3, -1.0), (t4, -1.0)):
-        if t < 0.0:
-            k = -t * s
-        elif t > hi:
-            k = (hi - t) * s
-        else:
-            continue
-        if k < kmin:
-            kmin = k
-        if k > kmax:
-            kmax = k
-    return kmin + kmax
+        sp = self.sat_pos = (dr > _EPS, dp > _EPS, dy > _EPS)
+        sn = self.sat_neg = (dr < -_EPS, dp < -_EPS, dy < -_EPS)
+        self.thrust_sat = ts = abs(thrust - ta) > _EPS
+        self.saturated = ts or sp[0] or sp[1] or sp[2] or sn[0] or sn[1] or sn[2]
+        k = self.k
+        if k < 1e-6:
+            return (t1, t2, t3, t4)
+        a, b2 = self._a, self._b2  # the thrust curve's inverse, inlined (4 calls a step)
+        a2, c = a * a, 2.0 * b2
+        u1, u2 = (math.sqrt(a2 + c * t1) - a) / b2, (math.sqrt(a2 + c * t2) - a) / b2
+        u3, u4 = (math.sqrt(a2 + c * t3) - a) / b2, (math.sqrt(a2 + c * t4) - a) / b2
+        # t = 1 can round to 1 + 2e-16
+        return (u1 if u1 < 1.0 else 1.0, u2 if u2 < 1.0 else 1.0, u3 if u3 < 1.0 else 1.0,
+                u4 if u4 < 1.0 else 1.0)

@@ -25,9 +25,9 @@ from autopilot.params import ParamStore, declare
 
 _AXES = (("ROLL", "RR"), ("PITCH", "PR"), ("YAW", "YR"))
 # Defaults are tuned for racer5 (camquad's airframe file raises P, I and D about 4x).
-_DEFAULTS = {"ROLL": (0.0065, 0.012, 0.00011, 0.0, 1.0, 0.05),
-             "PITCH": (0.0070, 0.013, 0.00012, 0.0, 1.0, 0.05),
-             "YAW": (0.08, 0.06, 0.0, 0.0, 1.0, 0.15)}
+_DEFAULTS = {"ROLL": (0.030, 0.040, 0.00050, 0.0, 1.0, 0.10),
+             "PITCH": (0.032, 0.045, 0.00055, 0.0, 1.0, 0.10),
+             "YAW": (0.15, 0.20, 0.0, 0.010, 1.0, 0.15)}
 for _ax, _short in _AXES:
     _p, _i, _d, _ff, _k, _lim = _DEFAULTS[_ax]
     _name = _ax.lower()

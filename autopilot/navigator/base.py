@@ -160,12 +160,16 @@ class NavigatorRegistry:
                            f"{', '.join(f'{i} {n}' for i, n in self.ids().items())}); "
                            f"flying the {fb.name} racer")
 
+    def instantiate(self, nav_id: int) -> Navigator:
+        """A new navigator of exactly ``nav_id`` (KeyError when it is not registered)."""
+        return self._by_id[nav_id].factory()()
+
     def create(self, nav_id: int) -> Navigator:
         """A new navigator for ``nav_id``; unknown ids give the fallback, with a warning."""
         got, warning = self.resolve(nav_id)
         if warning:
             log.warning(warning)
-        return self._by_id[got].factory()()
+        return self.instantiate(got)
 
 
 REGISTRY = NavigatorRegistry()

@@ -11,8 +11,10 @@ respects a maximum speed, a lateral acceleration limit (``v^2 kappa <= a_max``) 
 vehicle's position into a setpoint: the position is the vehicle's projection onto the path (so
 the along-track error is zero and the cross-track error is what the position loop corrects),
 the velocity feed-forward is the tangent times the profile speed (slew-limited upward at
-``a_max`` so it never steps) and the acceleration feed-forward is the centripetal ``v^2 kappa``
-toward the centre of curvature plus the tangential ``v dv/ds``.
+``a_max`` so it never steps; in a turn only what the friction circle
+``sqrt(a_max^2 - a_lat^2)`` leaves is used to speed up or brake) and the acceleration
+feed-forward is the centripetal ``v^2 kappa`` toward the centre of curvature plus the
+tangential ``v dv/ds``.
 """
 from __future__ import annotations
 
@@ -76,8 +78,12 @@ class SampledPath:
         self.curvature = np.linalg.norm(kvec, axis=1)
 
     @classmethod
-    def line(cls, a_ned_m, b_ned_m) -> "SampledPath":
-        return cls(np.array([a_ned_m, b_ned_m], dtype=float))
+    def line(cls, a_ned_m, b_ned_m, spacing_m: float = 0.25) -> "SampledPath":
+        """A straight line, sampled every ``spacing_m`` so that a speed profile on it can
+        change between cruise and braking where it should."""
+        a, b = np.asarray(a_ned_m, float), np.asarray(b_ned_m, float)
+        n = max(int(math.ceil(float(np.linalg.norm(b - a)) / spacing_m)) + 1, 2)
+        return cls(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
 
     @classmethod
     def hermite(cls, p0, m0, p1, m1, n: int = 160) -> "SampledPath":
@@ -110,19 +116,31 @@ class SampledPath:
                 ahead_m: float = 4.0) -> float:
         """Arc length of the point of the path nearest to ``p`` among the segments within
         ``[s_hint - back, s_hint + ahead]`` (a local search keeps the progress monotone on
-        a path that comes back near itself)."""
+        a path that comes back near itself). When that point is more than ``ahead_m / 4``
+        away (the vehicle jumped: an estimator reset), the rest of the path is searched too
+        and a point at least that much nearer wins."""
+        p = np.asarray(p_ned_m, float)
         lo = max(int(np.searchsorted(self.s, s_hint_m - back_m, side="right")) - 1, 0)
         hi = min(int(np.searchsorted(self.s, s_hint_m + ahead_m, side="left")) + 1,
                  len(self.s) - 1)
-        hi = max(hi, lo + 1)
+        s_loc, d_loc = self._nearest(p, lo, max(hi, lo + 1))
+        if d_loc > ahead_m / 4 and hi < len(self.s) - 1:
+            s_far, d_far = self._nearest(p, hi, len(self.s) - 1)
+            if d_far < d_loc - ahead_m / 4:
+                return s_far
+        return s_loc
+
+    def _nearest(self, p: np.ndarray, lo: int, hi: int) -> tuple[float, float]:
+        """Nearest point to ``p`` on segments lo..hi-1: (arc length, distance)."""
         a = self.points[lo:hi]
         d = self.points[lo + 1:hi + 1] - a
         seg2 = np.einsum("ij,ij->i", d, d)
-        f = np.clip(np.einsum("ij,ij->i", np.asarray(p_ned_m, float) - a, d) / seg2, 0.0, 1.0)
-        closest = a + f[:, None] * d
-        r = closest - p_ned_m
-        k = int(np.argmin(np.einsum("ij,ij->i", r, r)))
-        return float(self.s[lo + k] + f[k] * (self.s[lo + k + 1] - self.s[lo + k]))
+        f = np.clip(np.einsum("ij,ij->i", p - a, d) / seg2, 0.0, 1.0)
+        r = a + f[:, None] * d - p
+        dist2 = np.einsum("ij,ij->i", r, r)
+        k = int(np.argmin(dist2))
+        return (float(self.s[lo + k] + f[k] * (self.s[lo + k + 1] - self.s[lo + k])),
+                math.sqrt(float(dist2[k])))
 
 
 # --------------------------------------------------------------------------- speeds
@@ -133,14 +151,25 @@ def speed_profile(path: SampledPath, v_max_mps: float, a_max_mps2: float,
     at ``a_max`` to every later limit and to ``v_end`` at the end (``v_i^2 <= v_j^2 +
     2 a_max (s_j - s_i)``, a backward pass)."""
     a = max(a_max_mps2, 1e-3)
-    with np.errstate(divide="ignore"):
-        v_curve = np.sqrt(a / np.maximum(path.curvature, 1e-9))
-    v = np.minimum(v_curve, v_max_mps)
+    kappa = path.curvature
+    v = np.minimum(np.sqrt(a / np.maximum(kappa, 1e-9)), v_max_mps)
     v[-1] = min(v[-1], max(v_end_mps, 0.0))
     ds = np.diff(path.s)
     for i in range(len(v) - 2, -1, -1):
-        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * a * ds[i]))
+        v2 = v[i + 1] * v[i + 1]
+        a_t = tangential_budget(a, v2 * kappa[i])
+        v[i] = min(v[i], math.sqrt(v2 + 2 * a_t * ds[i]))
     return v
+
+
+MIN_TANGENTIAL_FRAC = 0.25  # in a turn at the lateral limit, speed still changes at this x a_max
+
+
+def tangential_budget(a_max_mps2: float, a_lateral_mps2: float) -> float:
+    """What the acceleration limit leaves for speeding up or braking while turning: the
+    friction circle ``sqrt(a_max^2 - a_lat^2)``, never below ``MIN_TANGENTIAL_FRAC a_max``."""
+    rest = a_max_mps2 * a_max_mps2 - a_lateral_mps2 * a_lateral_mps2
+    return max(math.sqrt(max(rest, 0.0)), MIN_TANGENTIAL_FRAC * a_max_mps2)
 
 
 @dataclass(frozen=True)
@@ -176,7 +205,8 @@ class PathFollower:
         self.profile = speed_profile(self.path, v_max_mps, a_max_mps2, v_end_mps)
 
     def profile_speed(self, s_m: float) -> float:
-        return float(np.interp(s_m, self.path.s, self.profile))
+        """The profile at ``s``, interpolated in v^2 (exact for constant braking)."""
+        return math.sqrt(float(np.interp(s_m, self.path.s, self.profile ** 2)))
 
     def update(self, p_ned_m: np.ndarray, dt_s: float) -> FollowOutput:
         path = self.path
@@ -184,13 +214,17 @@ class PathFollower:
         s = self.s_m
         # Speed: the profile, reached from the current command at no more than a_max.
         v_prof = self.profile_speed(s)
-        speed = min(v_prof, self.speed_mps + self.a_max_mps2 * max(dt_s, 0.0))
+        kvec = path.curvature_vector(s)
+        a_lat = float(np.linalg.norm(kvec)) * self.speed_mps ** 2
+        a_up = tangential_budget(self.a_max_mps2, a_lat)
+        speed = min(v_prof, self.speed_mps + a_up * max(dt_s, 0.0))
         self.speed_mps = speed
         tan = path.tangent(s)
-        # Tangential acceleration v dv/ds of the profile (braking ahead shows up here).
+        # Tangential acceleration: v dv/ds of the profile when on it (braking ahead shows up
+        # here), the speed-up rate when below it.
         ds = 0.25
         dv_ds = (self.profile_speed(s + ds) - v_prof) / ds if s + ds <= path.length_m else 0.0
-        a_tan = speed * dv_ds if speed >= v_prof - 1e-6 else self.a_max_mps2
-        acc = path.curvature_vector(s) * speed * speed + tan * a_tan
+        a_tan = speed * dv_ds if speed >= v_prof - 1e-6 else a_up
+        acc = kvec * speed * speed + tan * a_tan
         return FollowOutput(s, path.point(s), tan * speed, acc, tan, speed,
                             path.length_m - s)

@@ -1,10 +1,13 @@
 """The baseline waypoint racer: flies a race mission through the mapped gate centres.
 
-The path. Each section ends at a gate: section ``i`` runs from gate ``i - 1`` (or, for the
-first section flown, from where the vehicle is when the racer takes over) to gate ``i``. It is
-a cubic Hermite curve through the two gate centres with tangents along the gate normals
-(``RACE_TAN_GAIN`` times the distance between the gates long), so the vehicle crosses every
-gate along its normal, centred on the mapped opening, and the path is C1 from gate to gate.
+The path. Each section ends at a gate: section ``i`` is the leg flown to gate ``i``. It starts
+where section ``i - 1`` handed over (its setpoint when gate ``i - 1`` was done: the gate centre
+after a plane crossing, a point on the way there when the acceptance distance triggered; for
+the first section flown, the vehicle when the racer takes over) along the tangent it had there,
+and ends at the mapped centre of gate ``i`` along the gate normal. It is a cubic Hermite curve
+with tangents ``RACE_TAN_GAIN`` times the chord long, so the vehicle crosses every gate along
+its normal, centred on the mapped opening, and the path (and so the setpoint) is C1 from
+section to section.
 A gain of 1 gives near-circular arcs on a circular course (the Hermite tangent of a circular
 arc of angle theta and chord D is 4 tan(theta / 4) R, 1.04 D at 45 degrees).
 
@@ -116,11 +119,11 @@ class WaypointRacer(Navigator):
 
     def __init__(self, sections: Sequence[SectionParams] | None = None):
         self._sections: tuple[SectionParams, ...] | None = None
-        self.set_sections(sections)
         self._gate_paths: dict[int, SampledPath] = {}
         self._entry_speed: dict[tuple, float] = {}
         self._race_key: tuple | None = None
-        self._start_progress = NavProgress()
+        self._race: RaceMission | None = None
+        self.set_sections(sections)
         self._clear()
 
     # ----------------------------------------------------------------- configuration
@@ -133,8 +136,8 @@ class WaypointRacer(Navigator):
         secs = tuple(sections)
         if not secs or not all(isinstance(s, SectionParams) for s in secs):
             raise NavigatorError("sections must be a non-empty sequence of SectionParams")
-        if self._race_key is not None and len(secs) != self._race_key[1]:
-            raise NavigatorError(f"{len(secs)} sections given for {self._race_key[1]} gates")
+        if self._race_key is not None and len(secs) != self._n:
+            raise NavigatorError(f"{len(secs)} sections given for {self._n} gates")
         self._sections = secs
 
     def sections(self, n_gates: int, params: ParamStore) -> tuple[SectionParams, ...]:
@@ -149,8 +152,7 @@ class WaypointRacer(Navigator):
     def reset(self, now_us: int, est: VehicleEstimate,
               progress: NavProgress | None = None) -> None:
         self._clear()
-        self._start_progress = progress or NavProgress()
-        p = self._start_progress
+        p = progress or NavProgress()
         self._gate, self._lap, self._finished = p.item_index, p.lap, p.finished
         self._reached, self._missed = list(p.items_reached), list(p.items_missed)
         self._last_us = int(now_us)
@@ -200,16 +202,17 @@ class WaypointRacer(Navigator):
     def _bind(self, race: RaceMission, params: ParamStore) -> None:
         """Cache the gate-to-gate paths of this race (rebuilt if the race or the tangent gain
         changes)."""
-        key = (id(race), len(race.gates), race.laps, float(params[RACE_TAN_GAIN]))
-        if key == self._race_key:
+        key = (len(race.gates), race.laps, float(params[RACE_TAN_GAIN]))
+        if race is self._race and key == self._race_key:
             return
-        self._race_key, self._n, self._laps = key, len(race.gates), race.laps
+        self._race, self._race_key, self._n, self._laps = race, key, len(race.gates), race.laps
         self._gate_paths.clear()
         self._entry_speed.clear()
-        self._tan_gain = key[3]
+        self._tan_gain = key[2]
 
     def _gate_path(self, race: RaceMission, i: int) -> SampledPath:
-        """The section from gate i - 1 (cyclically) to gate i."""
+        """The section from gate i - 1 (cyclically) to gate i: what the entry speed of
+        section i is judged on."""
         path = self._gate_paths.get(i)
         if path is None:
             prev = race.gates[i - 1]
@@ -266,7 +269,9 @@ class WaypointRacer(Navigator):
             window = max(gate.width_m, gate.height_m) / 2 + PASS_WINDOW_M
             passed = float(np.linalg.norm(in_plane)) <= window
         reached = float(np.linalg.norm(rel)) <= secs[self._gate].acc_dist_m
-        overshot = s_now >= 0.0 and self._follower.path.length_m - self._follower.s_m < 0.05
+        f = self._follower
+        f.s_m = f.path.project(p, f.s_m)  # where the vehicle is along the section now
+        overshot = s_now >= 0.0 and f.path.length_m - f.s_m < 0.05
         self._plane_prev = s_now
         if passed or reached:
             self._advance(race, secs, missed=False)
@@ -279,10 +284,16 @@ class WaypointRacer(Navigator):
         if self._is_last():
             self._finished = True
             return
+        # The next section starts at the current setpoint along the current tangent, so the
+        # setpoint does not step (at a plane crossing that is the gate centre: the end of
+        # the section; within acc_dist it is on the way there).
+        f = self._follower
+        start, start_dir = f.path.point(f.s_m), f.path.tangent(f.s_m)
         self._gate += 1
         if self._gate == self._n:
             self._gate, self._lap = 0, self._lap + 1
-        self._begin(race, self._gate_path(race, self._gate), secs, speed)
+        path = gate_section_path(start, start_dir, race.gates[self._gate], self._tan_gain)
+        self._begin(race, path, secs, speed)
 
     def _track(self, race: RaceMission, p: np.ndarray, dt_s: float, secs) -> Setpoint:
         sec = secs[self._gate]
@@ -303,12 +314,15 @@ class WaypointRacer(Navigator):
     def _hold(self, p: np.ndarray, v: np.ndarray, dt_s: float, sec: SectionParams) -> Setpoint:
         """Brake along the direction of travel, then hold where stopped."""
         if self._brake is None:
-            speed = float(np.linalg.norm(v))
-            if self._follower is not None:
-                speed = max(min(speed, self._follower.speed_mps), 0.0)
-            direction = _unit(v) if np.linalg.norm(v) > 1e-3 else np.array([1.0, 0.0, 0.0])
+            f = self._follower
+            if f is not None:  # on from the last setpoint, along the path: no step
+                start, direction, speed = f.path.point(f.s_m), f.path.tangent(f.s_m), f.speed_mps
+            else:  # reset into a finished race
+                speed = float(np.linalg.norm(v))
+                start = p
+                direction = _unit(v) if speed > 1e-3 else np.array([1.0, 0.0, 0.0])
             dist = speed * speed / (2 * sec.acc_max_mps2) + 0.01
-            self._brake = PathFollower(SampledPath.line(p, p + dist * direction),
+            self._brake = PathFollower(SampledPath.line(start, start + dist * direction),
                                        max(speed, 0.1), sec.acc_max_mps2, 0.0, speed)
         out = self._brake.update(p, dt_s)
         return Setpoint(trajectory=TrajectorySetpoint(

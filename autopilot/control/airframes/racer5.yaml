@@ -1,0 +1,2 @@
+# racer5: the declared defaults are tuned for it; nothing to override.
+params: {}
