@@ -16,6 +16,7 @@ import signal
 import sys
 from pathlib import Path
 
+from autopilot.control.airframes import AirframeParamsError, airframe_params
 from autopilot.mission import race_mission_from_course
 from autopilot.params import ParamError, ParamStore
 from autopilot.paramfile import ParamFileError, load_param_file
@@ -29,6 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mavrace-autopilot", description=__doc__.splitlines()[0])
     p.add_argument("--sim", default="tcp:127.0.0.1:4560",
                    help="simulator address, tcp:HOST:PORT (default: %(default)s)")
+    p.add_argument("--airframe", default="racer5",
+                   help="airframe whose parameter set to start from (like PX4's "
+                        "SYS_AUTOSTART): racer5 or camquad (default: %(default)s)")
     p.add_argument("--params", type=Path, default=None,
                    help="parameter file (NAME VALUE lines) applied at start")
     p.add_argument("--log", type=Path, default=None, help="directory for the flight log")
@@ -53,12 +57,12 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         host, port = parse_sim_address(args.sim)
-        params = ParamStore()
+        params = ParamStore(airframe_params(args.airframe))
         if args.params is not None:
             for name, value in load_param_file(args.params).items():
                 params.set(name, value)
         course = load_course(args.mission) if args.mission else None
-    except (ValueError, ParamError, ParamFileError, CourseError) as e:
+    except (ValueError, ParamError, ParamFileError, CourseError, AirframeParamsError) as e:
         return _fail(str(e))
     if args.auto_race and course is None:
         return _fail("--auto-race needs --mission COURSE")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from autopilot.control.airframes import airframe_params
 from autopilot.mission import Mission, race_mission_from_course
 from autopilot.params import ParamStore
 from autopilot.simlink import HilDecoder, SensorCycle
@@ -36,7 +37,9 @@ class InProcessRunner:
         self.encoder = HilEncoder(course.origin)
         self.decoder = HilDecoder()
         self.server_parser = FrameParser([HIL_ACTUATOR_CONTROLS])
-        self.params = params or ParamStore()
+        if params is None:
+            params = ParamStore(airframe_params(airframe.name))
+        self.params = params
         self.autopilot = Autopilot(self.params, log_dir=log_dir)
         self.autopilot.set_origin(course.origin.lat_deg, course.origin.lon_deg,
                                   course.origin.alt_m)
@@ -82,3 +85,42 @@ class InProcessRunner:
 
     def close(self) -> None:
         self.autopilot.close()
+
+
+@dataclass(frozen=True)
+class RaceOutcome:
+    """One race flown in process: the referee's result and how the sequence ended."""
+    course: str
+    airframe: str
+    seed: int
+    result: dict  # the referee's RaceResult.to_json_dict()
+    sequence: str  # RaceSequencer summary
+    sequence_ok: bool
+    sim_time_s: float
+    wall_time_s: float
+    trajectory: list  # (time_s, north, east, down, speed) at 10 Hz
+
+
+def fly_race(course: Course, airframe: Airframe, seed: int = 0, params: ParamStore | None = None,
+             sim_config: SimConfig | None = None, max_sim_s: float = 300.0,
+             log_dir=None, runner_hook=None) -> RaceOutcome:
+    """Arm, take off, race and land one course in process, as a ground station would."""
+    import time
+
+    from autopilot.racing import RaceSequencer
+    cfg = sim_config or SimConfig(seed=seed)
+    r = InProcessRunner(course, airframe, cfg, params=params, log_dir=log_dir)
+    seq = RaceSequencer(r.autopilot)
+    t0 = time.perf_counter()
+    try:
+        while not seq.done and r.time_s < max_sim_s:
+            r.step()
+            seq.update(r.sim.time_us)
+            if runner_hook is not None:
+                runner_hook(r)
+    finally:
+        r.close()
+    wall = time.perf_counter() - t0
+    return RaceOutcome(course.name, airframe.name, cfg.seed,
+                       r.sim.referee.result().to_json_dict(), seq.summary(),
+                       seq.phase.name == "DONE", r.time_s, wall, r.record.truth)

@@ -7,8 +7,8 @@ no clock: time is the HIL_SENSOR stamp of each cycle, except the ground-station 
 which the MAVLink endpoint measures in wall-clock seconds and passes in (a fast simulation must
 not make a link look lost).
 
-Rates per cycle (250 Hz by default): estimator prediction and the attitude/rate loops every
-cycle; commander, navigator and position control every ``CTRL_POS_DIV`` cycles (50 Hz).
+Rates per cycle (250 Hz by default): estimator prediction and the whole control cascade every
+cycle; commander and navigator every ``CTRL_POS_DIV`` cycles (25 Hz).
 """
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ from autopilot.commander import (Commander, CommanderInputs, CommanderStatus, Fl
 from autopilot.control.cascade import ControlCascade
 from autopilot.estimator import Estimator
 from autopilot.flightlog import LOG_RATE_HZ, FlightLog
-from autopilot.messages import (ActuatorOutputs, LandedState, Setpoint, TrajectorySetpoint,
-                                VehicleEstimate)
+from autopilot.messages import (ActuatorOutputs, AttitudeSetpoint, LandedState, Setpoint,
+                                TrajectorySetpoint, VehicleEstimate)
 from autopilot.mission import Mission
 from autopilot.navigator import (Hold, Land, MissionRunner, NavContext, NavigatorSwitcher,
                                  ReturnToLaunch, Takeoff)
@@ -35,9 +35,12 @@ from missions.frames import geodetic_to_ned, quat_to_euler
 
 log = logging.getLogger("mavrace.autopilot")
 
-CTRL_POS_DIV = declare("CTRL_POS_DIV", 5, min=1, max=10, is_int=True,
-                       description="mavrace: run commander, navigator and position control "
-                                   "every N sensor cycles (5 at 250 Hz = 50 Hz, PX4's rate)")
+CTRL_POS_DIV = declare("CTRL_POS_DIV", 10, min=1, max=25, is_int=True,
+                       description="mavrace: run commander and navigator every N sensor "
+                                   "cycles (10 at 250 Hz = 25 Hz; PX4 runs its navigator at 20 Hz)")
+
+TOUCHDOWN_ALT_M = 0.35  # landing: below this height above home and not sinking ...
+TOUCHDOWN_S = 0.5  # ... for this long is a touchdown
 
 
 class Autopilot:
@@ -65,6 +68,8 @@ class Autopilot:
         self._mode_entered_us = 0
         self._cycle = 0
         self._hover_ref = 0.5
+        self._touchdown = False
+        self._touchdown_since: int | None = None
         self._last_us: int | None = None
         self._next_log_us = 0
         self.flight_log = FlightLog(log_dir) if log_dir is not None else None
@@ -147,8 +152,12 @@ class Autopilot:
             self._outer_loop(now, est)
         self._cycle += 1
         armed = self.status is not None and self.status.armed
-        landed = self.land_detector.last.landed_state is LandedState.ON_GROUND
-        out = self.cascade.update(now, dt, est, self.setpoint, armed, landed)
+        ld = self.land_detector.last
+        landed = ld.landed_state is LandedState.ON_GROUND or ld.ground_contact or self._touchdown
+        sp = self.setpoint
+        if armed and landed and self._ground_idle_wanted():
+            sp = self._idle_setpoint(est)
+        out = self.cascade.update(now, dt, est, sp, armed, landed)
         if self.flight_log is not None and now >= self._next_log_us:
             self._next_log_us = now + int(1e6 / self.params[LOG_RATE_HZ])
             self._log_row(now, est, out)
@@ -159,12 +168,14 @@ class Autopilot:
         last = self.cascade.last
         # The land detector compares the thrust with the hover thrust learnt in free flight;
         # near the ground the estimator's value is not that any more, so it is latched.
-        if self.land_detector.last.landed_state is LandedState.IN_AIR and last.hover_thrust > 0:
+        if (self.land_detector.last.landed_state is LandedState.IN_AIR and last.hover_thrust > 0
+                and -float(est.position_ned_m[2]) - self._home_alt() > 1.0):
             self._hover_ref = last.hover_thrust
         self.land_detector.update(now, armed=armed, estimate=est,
                                   thrust_sp_norm=last.thrust_norm if armed else None,
                                   hover_thrust_norm=self._hover_ref,
                                   home_alt_m=self._home_alt())
+        self._update_touchdown(now, est)
         inputs = self._make_inputs(now)
         self._last_inputs = inputs
         was_armed = self.status.armed if self.status is not None else False
@@ -179,6 +190,37 @@ class Autopilot:
         if st.mode is not self._task_mode or self._task is None:
             self._enter_mode(now, est, st.mode)
         self.setpoint = self._navigate(now, est, st)
+
+    def _ground_idle_wanted(self) -> bool:
+        """On the ground with nothing asking to climb: idle, level, no position control (so
+        the vehicle does not tip on its feet chasing a setpoint it cannot reach)."""
+        if self._touchdown:
+            return True
+        return self._task_mode not in (FlightMode.AUTO_TAKEOFF, FlightMode.OFFBOARD,
+                                       FlightMode.AUTO_MISSION) or not self.commander.armed
+
+    @staticmethod
+    def _idle_setpoint(est: VehicleEstimate) -> Setpoint:
+        w, x, y, z = (float(v) for v in est.quat_wxyz)
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        level = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+        return Setpoint(attitude=AttitudeSetpoint(level, 0.0))
+
+    def _update_touchdown(self, now: int, est: VehicleEstimate) -> None:
+        """Touchdown while landing: low, not sinking, for TOUCHDOWN_S. Thrust then goes to
+        idle so the land detector can confirm (the velocity loop alone would take seconds to
+        wind the thrust down against the ground)."""
+        landing = self._task_mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL) and \
+            self.commander.armed
+        low = -float(est.position_ned_m[2]) - self._home_alt() < TOUCHDOWN_ALT_M
+        still = abs(float(est.velocity_ned_mps[2])) < 0.15
+        if not (landing and low and still):
+            self._touchdown_since = None
+            self._touchdown = False
+            return
+        if self._touchdown_since is None:
+            self._touchdown_since = now
+        self._touchdown = now - self._touchdown_since >= int(TOUCHDOWN_S * 1e6)
 
     def _make_inputs(self, now: int) -> CommanderInputs:
         done = False

@@ -260,6 +260,43 @@ def make_att(p=(9.0, 9.0, 4.0), w=0.4, lim_deg=(720, 720, 300)) -> AttitudeContr
     return ac
 
 
+def reference_attitude_law(q, qd, gain, w, yawspeed, lim):
+    """PX4's AttitudeControl::update composed from the quaternion kernels, step by step."""
+    e_z, e_z_d = Q.dcm_z(q), Q.dcm_z(qd)
+    qd_red = Q.from_two_vectors(e_z, e_z_d)
+    if abs(qd_red[1]) > 1 - 1e-5 or abs(qd_red[2]) > 1 - 1e-5:
+        qd_red = qd
+    else:
+        qd_red = Q.qmul(qd_red, q)
+    qm = Q.qmul(Q.qconj(qd_red), qd)
+    if qm[0] < 0:
+        qm = tuple(-c for c in qm)
+    mw, mz = min(max(qm[0], -1.0), 1.0), min(max(qm[3], -1.0), 1.0)
+    qd = Q.qmul(qd_red, (math.cos(w * math.acos(mw)), 0.0, 0.0, math.sin(w * math.asin(mz))))
+    qe = Q.qmul(Q.qconj(q), qd)
+    s = 2.0 if qe[0] >= 0 else -2.0
+    gz = gain[2] / w if w > 1e-4 else gain[2]
+    r = np.array([s * qe[1] * gain[0], s * qe[2] * gain[1], s * qe[3] * gz])
+    r += np.array(Q.world_z_in_body(q)) * yawspeed
+    return np.clip(r, -np.array(lim), np.array(lim))
+
+
+def test_attitude_law_matches_px4_composed_from_the_kernels():
+    lim = (8.0, 7.0, 6.0)
+    for k, (q, qd) in enumerate(zip(random_quats(400), random_quats(400))):
+        if k % 4 == 1:
+            qd = q
+        elif k % 4 == 2:  # thrust axis upside down: the corner cases
+            qd = F.quat_multiply(q, F.euler_to_quat(math.pi, 0, RNG.uniform(-1, 1)))
+        w, ff = RNG.uniform(0.05, 1.0), RNG.uniform(-2, 2)
+        ac = make_att(p=(9.0, 8.0, 2.8), w=w)
+        ac.rate_limit = lim
+        ac.set_setpoint(tuple(qd), ff)
+        np.testing.assert_allclose(ac.update(tuple(q)),
+                                   reference_attitude_law(tuple(q), tuple(qd), (9.0, 8.0, 2.8),
+                                                          w, ff, lim), atol=1e-9)
+
+
 def test_attitude_error_gives_proportional_rates_about_the_right_axes():
     ac = make_att()
     q = F.euler_to_quat(0, 0, 0.7)
@@ -605,8 +642,8 @@ def test_parameters_are_declared_validated_and_applied_live():
     for name in ("MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC",
                  "MPC_XY_VEL_D_ACC", "MPC_Z_VEL_P_ACC", "MPC_Z_VEL_I_ACC", "MPC_Z_VEL_D_ACC",
                  "MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN",
-                 "MPC_ACC_HOR_MAX", "MPC_ACC_UP_MAX", "MPC_ACC_DOWN_MAX", "MPC_TILTMAX_AIR", "MPC_THR_HOVER",
-                 "MPC_THR_MIN", "MPC_THR_MAX", "MPC_XY_CRUISE", "MC_ROLL_P", "MC_PITCH_P",
+                 "MPC_ACC_HOR_MAX", "MPC_ACC_UP_MAX", "MPC_ACC_DOWN_MAX", "MPC_TILTMAX_AIR",
+                 "MPC_THR_HOVER", "MPC_THR_MIN", "MPC_THR_MAX", "MPC_XY_CRUISE", "MC_ROLL_P", "MC_PITCH_P",
                  "MC_YAW_P", "MC_YAW_WEIGHT", "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX",
                  "MC_YAWRATE_MAX", "MC_ROLLRATE_P", "MC_ROLLRATE_I", "MC_ROLLRATE_D",
                  "MC_ROLLRATE_K", "MC_PITCHRATE_P", "MC_YAWRATE_P", "MC_RR_INT_LIM",
@@ -654,124 +691,101 @@ def test_cascade_cost_per_call_is_within_budget():
 class Flight:
     """The cascade flying an airframe in the in-process simulator on ground truth."""
 
-    def __init__(self, airframe: str):
+    def __init__(self, airframe: str, params: dict | None = None):
         course = dataclasses.replace(load_course("circle4"), wind=Wind())
         self.sim = Simulation(course, load_airframe(airframe), SimConfig(seed=0))
-        self.params = ParamStore(airframe_params(airframe))
+        self.params = ParamStore(airframe_params(airframe) if params is None else params)
         self.cc = ControlCascade(self.params)
         self.state = self.sim.state
         self.dt = self.sim.steps_per_imu * self.sim.dt_s
-        self.rows = []  # t, pos(3), vel(3), q(4), rates(3), rates_sp(3), motors(4), kind
+        self.rows = []  # t, pos(3), vel(3), q(4), rates(3), rates_sp(3), motors(4)
+        self.segments: dict[str, tuple[int, int]] = {}
 
-    def run(self, setpoint, seconds: float):
-        """``setpoint(t_s, state) -> Setpoint``; landed is the truth's ground contact."""
+    def run(self, setpoint, seconds: float, name: str | None = None) -> "Flight":
+        """Fly ``setpoint`` (a Setpoint, or ``f(t_s) -> Setpoint``) for ``seconds``; landed
+        is the truth's ground contact. ``name`` records the rows as a segment."""
+        start = len(self.rows)
         for _ in range(int(round(seconds / self.dt))):
             st = self.state
             est = VehicleEstimate(st.time_us, st.position_ned_m, st.velocity_ned_mps,
                                   st.quat_wxyz, st.rates_frd_radps, Z3, Z3, Z3, Z3, HEALTH)
-            sp = setpoint(st.time_us * 1e-6, st)
+            sp = setpoint(st.time_us * 1e-6) if callable(setpoint) else setpoint
             out = self.cc.update(st.time_us, self.dt, est, sp, True, st.on_ground)
             self.state = self.sim.advance(out.motors).state
             last = self.cc.last
             self.rows.append((st.time_us * 1e-6, *st.position_ned_m, *st.velocity_ned_mps,
                               *st.quat_wxyz, *st.rates_frd_radps, *last.rates_sp_frd_radps,
                               *out.motors))
+        if name:
+            self.segments[name] = (start, len(self.rows))
         return self
 
-    def log(self, start: int = 0) -> np.ndarray:
-        return np.array(self.rows[start:], dtype=float)
+    def segment(self, name: str) -> np.ndarray:
+        a, b = self.segments[name]
+        return np.array(self.rows[a:b], dtype=float)
 
 
 HOVER = (0.0, 0.0, -5.0)
+STEP = (10.0, 0.0, -5.0)
 
 
 @pytest.fixture(scope="module", params=["racer5", "camquad"])
 def flown(request):
-    """Takeoff to 5 m, 20 s hover, a 10 m step north, a rate doublet, and setpoint-level
-    switches: one flight per airframe, segments kept for the tests below."""
+    """One flight per airframe, in segments: take-off to 5 m, 20 s hover, a 10 m step north,
+    a rate doublet and recovery, then setpoint-level switches and a yaw turn."""
     f = Flight(request.param)
-    seg = {}
-    hold = traj(position_ned_m=HOVER)
-    f.run(lambda t, s: hold, 8.0)
-    seg["takeoff"] = (0, len(f.rows))
-    f.run(lambda t, s: hold, 20.0)
-    seg["hover"] = (seg["takeoff"][1], len(f.rows))
-    step = traj(position_ned_m=(10.0, 0.0, -5.0))
-    f.run(lambda t, s: step, 8.0)
-    seg["step"] = (seg["hover"][1], len(f.rows))
-    # rate doublet on roll and pitch, then back to position hold at the new point
-    h = f.cc.last.hover_thrust
-    t0 = f.state.time_us * 1e-6
+    hold, step = traj(position_ned_m=HOVER), traj(position_ned_m=STEP)
+    f.run(hold, 8.0, "takeoff").run(hold, 20.0, "hover").run(step, 8.0, "step")
+    h, t0 = f.cc.last.hover_thrust, f.state.time_us * 1e-6
 
-    def doublet(t, s):
-        dt = t - t0
-        r = 3.0 if dt < 0.1 else (-3.0 if dt < 0.2 else 0.0)
+    def doublet(t):  # roll and pitch rate doublet of +-3 rad/s (pitch half of it)
+        r = 3.0 if t - t0 < 0.1 else (-3.0 if t - t0 < 0.2 else 0.0)
         return Setpoint(rates=RatesSetpoint(np.array([r, 0.5 * r, 0.0]), h))
-    f.run(doublet, 0.6)
-    seg["doublet"] = (seg["step"][1], len(f.rows))
-    f.run(lambda t, s: step, 4.0)
-    seg["recover"] = (seg["doublet"][1], len(f.rows))
-    seg["switch"] = switch_sequence(f, step)
-    f.hover_thrust = f.cc.last.hover_thrust
-    return request.param, f, seg
-
-
-def switch_sequence(f: Flight, hold: Setpoint) -> tuple[int, int]:
-    """In hover: trajectory -> attitude -> rates -> trajectory, each new setpoint taken from
-    what the previous level was commanding (what a navigator hand-over does); then a yaw turn
-    in rates mode and back to a trajectory setpoint without a yaw."""
-    start = len(f.rows)
-    f.run(lambda t, s: hold, 1.0)
+    f.run(doublet, 0.6, "doublet").run(step, 4.0, "recover")
+    # Level switches, each new setpoint taken from what the previous level was commanding
+    # (a navigator hand-over), then a yaw turn in rates mode and back to a yaw-less hold.
+    f.run(step, 1.0, "sw_trajectory")
     last = f.cc.last
     att = Setpoint(attitude=AttitudeSetpoint(np.array(last.attitude_sp_wxyz), last.thrust_norm))
-    f.switch_rows = [len(f.rows)]
-    f.run(lambda t, s: att, 1.0)
-    rates = Setpoint(rates=RatesSetpoint(np.array(f.cc.last.rates_sp_frd_radps),
-                                         f.cc.last.thrust_norm))
-    f.switch_rows.append(len(f.rows))
-    f.run(lambda t, s: rates, 0.2)
-    f.switch_rows.append(len(f.rows))
-    f.run(lambda t, s: hold, 1.0)
-    f.yaw_turn_rows = [len(f.rows)]
-    turn = Setpoint(rates=RatesSetpoint(np.array([0.0, 0.0, 1.0]), f.cc.last.thrust_norm))
-    f.run(lambda t, s: turn, 0.5)
-    f.yaw_turn_rows.append(len(f.rows))
-    f.run(lambda t, s: hold, 1.0)
-    return start, len(f.rows)
+    f.run(att, 1.0, "sw_attitude")
+    last = f.cc.last
+    f.run(Setpoint(rates=RatesSetpoint(np.array(last.rates_sp_frd_radps), last.thrust_norm)),
+          0.2, "sw_rates")
+    f.run(step, 1.0, "sw_back")
+    f.run(Setpoint(rates=RatesSetpoint(np.array([0.0, 0.0, 1.0]), f.cc.last.thrust_norm)),
+          0.5, "yaw_turn")
+    f.run(step, 1.0, "after_turn")
+    return request.param, f
 
 
 def test_camquad_flies_on_racer5_hover_thrust_and_curve_defaults():
     """Only the rate gains overridden: the hover thrust estimator finds camquad's hover thrust
     (about 0.22 in the racer5 thrust curve's terms, from the 0.16 default)."""
-    f = Flight("camquad")
     rates_only = {k: v for k, v in airframe_params("camquad").items() if k.startswith("MC_")}
-    f.params = ParamStore(rates_only)
-    f.cc = ControlCascade(f.params)
-    assert f.cc.last.hover_thrust == 0.0 and f.params["MPC_THR_HOVER"] == pytest.approx(0.16)
-    hold = traj(position_ned_m=HOVER)
-    f.run(lambda t, s: hold, 10.0)
-    a = f.log(int(8.0 / f.dt))
-    assert np.abs(a[:, 3] + 5.0).max() < 0.1
+    f = Flight("camquad", rates_only)
+    assert f.params["MPC_THR_HOVER"] == pytest.approx(0.16)
+    f.run(traj(position_ned_m=HOVER), 8.0).run(traj(position_ned_m=HOVER), 2.0, "hover")
+    assert np.abs(f.segment("hover")[:, 3] + 5.0).max() < 0.1
     assert f.cc.hover.x == pytest.approx(f.cc.last.thrust_norm, abs=0.005)
     assert f.cc.hover.x > 0.2
 
 
 def test_hover_rms_error_below_20_cm(flown):
-    name, f, seg = flown
-    a = f.log(*seg["hover"][:1])[: seg["hover"][1] - seg["hover"][0]]
+    name, f = flown
+    a = f.segment("hover")
     xy = np.sqrt(np.mean((a[:, 1] - HOVER[0]) ** 2 + (a[:, 2] - HOVER[1]) ** 2))
     z = np.sqrt(np.mean((a[:, 3] - HOVER[2]) ** 2))
     print(f"{name}: hover RMS horizontal {xy:.4f} m, vertical {z:.4f} m, "
-          f"hover thrust {f.hover_thrust:.4f}")
+          f"hover thrust {f.cc.hover.x:.4f}")
     assert xy < 0.2 and z < 0.2
-    # the takeoff itself reaches 5 m without overshooting it
-    t = f.log(*seg["takeoff"][:1])[: seg["takeoff"][1]]
+    # the take-off reaches 5 m without overshooting it
+    t = f.segment("takeoff")
     assert -t[:, 3].min() < 5.0 + 0.1 and -t[-1, 3] > 4.8
 
 
 def test_10_m_step_overshoots_less_than_10_percent(flown):
-    name, f, seg = flown
-    a = f.log(seg["step"][0])[: seg["step"][1] - seg["step"][0]]
+    name, f = flown
+    a = f.segment("step")
     t, x = a[:, 0] - a[0, 0], a[:, 1]
     overshoot = (x.max() - 10.0) / 10.0
     outside = np.nonzero(np.abs(x - 10.0) > 0.5)[0]
@@ -785,39 +799,43 @@ def test_10_m_step_overshoots_less_than_10_percent(flown):
 
 
 def test_no_oscillation_after_a_rate_doublet_and_in_hover(flown):
-    name, f, seg = flown
-    a = f.log(seg["doublet"][0])[: seg["doublet"][1] - seg["doublet"][0]]
+    name, f = flown
+    a = f.segment("doublet")
     t = a[:, 0] - a[0, 0]
     err = a[:, 14:16] - a[:, 11:13]  # roll and pitch rate error
     late = np.abs(err[t > 0.4]).max(axis=0)
-    assert np.all(late < 0.05 * 3.0), late  # rings down to < 5 % in 0.2 s
-    # zero crossings of the rate error above 2 % of the step: at most a couple of swings
+    assert np.all(late < 0.05 * 3.0), late  # rings down to < 5 % within 0.2 s
+    # sign changes of the rate error while above 2 % of the step: at most a couple of swings
     for j in range(2):
         e = err[t > 0.2, j]
         big = e[np.abs(e) > 0.06]
         assert np.count_nonzero(np.diff(np.sign(big))) <= 3
     # settled hover: attitude still, rates still
-    h = f.log(seg["hover"][0] + 1000)[: seg["hover"][1] - seg["hover"][0] - 1000]
+    h = f.segment("hover")[1000:]
     tilt = np.degrees([tilt_of(q) for q in h[:, 7:11]])
     assert tilt.std() < 0.2 and np.abs(h[:, 11:14]).max() < 0.02
-    # and the vehicle came back to hold after the doublet
-    r = f.log(seg["recover"][1] - 50)[:50]
+    # and back in hold after the doublet
+    r = f.segment("recover")[-50:]
     assert np.all(np.abs(r[:, 1] - 10.0) < 0.3) and np.all(np.abs(r[:, 3] + 5.0) < 0.3)
 
 
 def test_setpoint_level_switches_are_bumpless(flown):
-    name, f, seg = flown
-    u = f.log()[:, 17:21]
-    steady = np.abs(np.diff(u[seg["switch"][0]:f.switch_rows[0]], axis=0)).max()
-    for k in f.switch_rows:
-        jump = np.abs(u[k] - u[k - 1]).max()
-        assert jump < 0.01 + 3 * steady, (k, jump, steady)
-    a = f.log(seg["switch"][0])[: f.yaw_turn_rows[0] - seg["switch"][0]]
-    assert np.abs(a[:, 1] - 10.0).max() < 0.1 and np.abs(a[:, 3] + 5.0).max() < 0.1
+    name, f = flown
+    u = np.array(f.rows, dtype=float)[:, 17:21]
+    a0, a1 = f.segments["sw_trajectory"]
+    steady = np.abs(np.diff(u[a0 + 50:a1], axis=0)).max()
+    jumps = {}
+    for seg in ("sw_attitude", "sw_rates", "sw_back"):
+        k = f.segments[seg][0]
+        jumps[seg] = np.abs(u[k] - u[k - 1]).max()
+    print(f"{name}: motor command steps at the switches {jumps}, steady {steady:.2e}")
+    assert all(j < 0.01 + 3 * steady for j in jumps.values()), (jumps, steady)
+    for seg in ("sw_attitude", "sw_rates", "sw_back"):
+        a = f.segment(seg)
+        assert np.abs(a[:, 1] - 10.0).max() < 0.1 and np.abs(a[:, 3] + 5.0).max() < 0.1
     # after a yaw turn in rates mode, a trajectory setpoint without yaw keeps the new heading
-    a = f.log()
-    k0, k1 = f.yaw_turn_rows
-    yaw = np.unwrap([F.quat_to_euler(q)[2] for q in a[k0:, 7:11]])
-    turned = yaw[k1 - k0] - yaw[0]
-    assert turned > 0.3
-    assert np.abs(yaw[k1 - k0 + 100:] - yaw[k1 - k0]).max() < 0.1  # no snap back
+    turn, after = f.segment("yaw_turn"), f.segment("after_turn")
+    yaw = np.unwrap([F.quat_to_euler(q)[2] for q in np.vstack([turn, after])[:, 7:11]])
+    k = len(turn)
+    assert yaw[k] - yaw[0] > 0.3
+    assert np.abs(yaw[k + 100:] - yaw[k]).max() < 0.1  # no snap back to the old heading

@@ -547,6 +547,25 @@ def test_gps_jump_that_lasts_is_believed_after_the_reset_timeout(flight):
     assert np.all(np.isfinite(r.pos))
 
 
+def test_gps_outage_is_dead_reckoned(flight):
+    """3 s without GPS at racing speed: the learnt biases carry the estimate (EKF2 would
+    start fake-position fusion only after EKF2_NOAID_TOUT, 5 s)."""
+    t0 = flight.race_us + 6_000_000
+    t1 = t0 + 3_000_000
+    steps = [{k: (v if k != "gps" else [g for g in v if not t0 <= g.time_us < t1])
+              for k, v in s.items()} for s in flight.steps]
+    outage = Recording(flight.origin, steps, flight.t_us, flight.pos, flight.vel, flight.quat,
+                       flight.gps_error, flight.takeoff_us, flight.race_us, flight.end_us)
+    r = replay(outage)
+    err = np.linalg.norm(r.pos[:, :2] - flight.pos[:, :2], axis=1)
+    during = (flight.t_us >= t0) & (flight.t_us < t1)
+    print(f"\n3 s GPS outage: largest horizontal error {err[during].max():.2f} m")
+    assert err[during].max() < 1.0
+    assert r.converged[during].all()  # still aided within EKF2_NOAID_TOUT
+    after = flight.t_us >= t1 + 3_000_000
+    assert rmse(err[after]) < 0.35
+
+
 def test_gps_stamped_on_arrival_is_delayed_by_the_parameter(flight, nominal):
     """A link that stamps GPS when it arrives: EKF2_GPS_DELAY gives the same accuracy."""
     r = replay(flight, gps_stamp=lambda g, now: now)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from autopilot.control.quat import dcm_z, from_two_vectors, qconj, qmul, world_z_in_body
+from autopilot.control.quat import from_two_vectors
 from autopilot.params import ParamStore, declare
 
 MC_ROLL_P = declare("MC_ROLL_P", 9.0, unit="1/s", min=0.0, max=20.0,
@@ -73,36 +73,59 @@ class AttitudeControl:
         self.yawspeed_ff = yawspeed_ff_radps
 
     def update(self, q) -> tuple:
-        """q: (4,) attitude. Returns the FRD body-rate setpoint (rad/s)."""
-        q = (q[0], q[1], q[2], q[3])
-        qd = self.q_sp
-        # 1) Reduced attitude: turn the current thrust axis onto the desired one.
-        e_z, e_z_d = dcm_z(q), dcm_z(qd)
-        qd_red = from_two_vectors(e_z, e_z_d)
-        if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
-            qd_red = qd  # opposite thrust axes: full attitude control is as good
+        """q: (4,) attitude. Returns the FRD body-rate setpoint (rad/s).
+
+        Written out in scalars (the products and axes of :mod:`autopilot.control.quat`,
+        inlined: this runs every step); ``tests/test_control.py`` checks it against the
+        same law composed from the kernels."""
+        w, x, y, z = q[0], q[1], q[2], q[3]
+        dw, dx, dy, dz = self.q_sp
+        # 1) Reduced attitude: the turn taking the body z axis e_z onto the desired e_z_d.
+        ax, ay, az = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+        bx, by = 2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx)
+        bz = 1.0 - 2.0 * (dx * dx + dy * dy)
+        cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        dot = ax * bx + ay * by + az * bz
+        if cx * cx + cy * cy + cz * cz < 1e-10 and dot < 0.0:  # opposite thrust axes (rare)
+            tw, tx, ty, tz = from_two_vectors((ax, ay, az), (bx, by, bz))
         else:
-            qd_red = qmul(qd_red, q)
-        # 2) Keep only a fraction of the remaining yaw.
-        qm = qmul(qconj(qd_red), qd)
-        if qm[0] < 0.0:
-            qm = (-qm[0], -qm[1], -qm[2], -qm[3])
-        w = self.yaw_weight
-        mw = min(max(qm[0], -1.0), 1.0)
-        mz = min(max(qm[3], -1.0), 1.0)
-        qd = qmul(qd_red, (math.cos(w * math.acos(mw)), 0.0, 0.0, math.sin(w * math.asin(mz))))
-        # 3) Error quaternion and the proportional law on its (canonical) vector part.
-        qe = qmul(qconj(q), qd)
-        s = 2.0 if qe[0] >= 0.0 else -2.0
+            rw = dot + 1.0  # half-way quaternion between two unit vectors
+            n = 1.0 / math.sqrt(rw * rw + cx * cx + cy * cy + cz * cz)
+            tw, tx, ty, tz = rw * n, cx * n, cy * n, cz * n
+        if abs(tx) > 1.0 - 1e-5 or abs(ty) > 1.0 - 1e-5:
+            # a half turn about a horizontal axis: full attitude control is as good
+            rw, rx, ry, rz = dw, dx, dy, dz
+        else:  # q_red = q_turn * q
+            rw = tw * w - tx * x - ty * y - tz * z
+            rx = tw * x + tx * w + ty * z - tz * y
+            ry = tw * y - tx * z + ty * w + tz * x
+            rz = tw * z + tx * y - ty * x + tz * w
+        # 2) The yaw left over, q_mix = q_red^-1 * q_d, kept by the fraction yaw_weight.
+        mw = rw * dw + rx * dx + ry * dy + rz * dz
+        mz = rw * dz - rx * dy + ry * dx - rz * dw
+        if mw < 0.0:
+            mw, mz = -mw, -mz
+        yw = self.yaw_weight
+        mw = 1.0 if mw > 1.0 else mw
+        mz = 1.0 if mz > 1.0 else (-1.0 if mz < -1.0 else mz)
+        cw, sz = math.cos(yw * math.acos(mw)), math.sin(yw * math.asin(mz))
+        # q_d' = q_red * (cw, 0, 0, sz)
+        pw, px = rw * cw - rz * sz, rx * cw + ry * sz
+        py, pz = ry * cw - rx * sz, rz * cw + rw * sz
+        # 3) q_e = q^-1 * q_d'; rate = 2 sign(q_e.w) imag(q_e) .* gain
+        ew = w * pw + x * px + y * py + z * pz
+        ex = w * px - x * pw - y * pz + z * py
+        ey = w * py + x * pz - y * pw - z * px
+        ez = w * pz - x * py + y * px - z * pw
+        s = 2.0 if ew >= 0.0 else -2.0
         g = self.gain
-        r0, r1, r2 = s * qe[1] * g[0], s * qe[2] * g[1], s * qe[3] * g[2]
-        # 4) Yaw-rate feed-forward about world z, in body axes.
+        r0, r1, r2 = s * ex * g[0], s * ey * g[1], s * ez * g[2]
+        # 4) Yaw-rate feed-forward about world z, in body axes (third row of R(q)).
         ff = self.yawspeed_ff
         if ff != 0.0:
-            zb = world_z_in_body(q)
-            r0 += zb[0] * ff
-            r1 += zb[1] * ff
-            r2 += zb[2] * ff
+            r0 += 2.0 * (x * z - w * y) * ff
+            r1 += 2.0 * (y * z + w * x) * ff
+            r2 += (1.0 - 2.0 * (x * x + y * y)) * ff
         # 5) Rate limits.
         lim = self.rate_limit
         r0 = lim[0] if r0 > lim[0] else (-lim[0] if r0 < -lim[0] else r0)

@@ -18,7 +18,8 @@ Life cycle:
    the barometer offset to the GPS height; from then on GPS is fused, gated, at its time of
    validity (:mod:`autopilot.estimator.history`).
 4. **Without GPS** the horizontal position is held by a fake position measurement (EKF2), so
-   the filter stays bounded; 0.5 m before the first fix, EKF2_NOAID_NOISE after losing GPS.
+   the filter stays bounded: 0.5 m before the first fix, EKF2_NOAID_NOISE once GPS has not
+   been fused for NOAID_TIMEOUT_US (5 s); shorter outages are dead-reckoned.
 
 Rates: prediction at the IMU rate (covariance every EKF2_PREDICT_US); GPS at its rate; the
 barometer and the compass at 25 Hz at most (``*_FUSE_INTERVAL_US``: samples in between are
@@ -135,7 +136,7 @@ DECLINATION_STD_RAD = math.radians(1.0)  # how far EKF2_MAG_DECL may be off
 MAG_FUSE_INTERVAL_US = 40_000
 BARO_FUSE_INTERVAL_US = 40_000
 GPS_FIX_TIMEOUT_US = 1_000_000  # no good fix for this long: gps_fix False
-NOAID_TIMEOUT_US = 1_000_000  # no GPS fusion for this long: fake position fusion starts
+NOAID_TIMEOUT_US = 5_000_000  # EKF2_NOAID_TOUT: no GPS fusion this long, fake position starts
 FAKE_POS_INTERVAL_US = 200_000
 FAKE_POS_STD_GROUND_M = 0.5  # before the first GPS fix: the vehicle is on the ground
 RESET_TIMEOUT_US = 7_000_000  # EKF2 reset_timeout_max: a group rejected this long is reset
@@ -218,11 +219,12 @@ class Estimator:
             self._baro_needs_init = True
             log.info("NED origin set to lat %.7f lon %.7f alt %.2f m", *new)
             return
-        if self._ekf is not None and old != new:
+        if old == new:
+            return
+        if self._ekf is not None:
             # Where the old origin lies in the new frame: every position moves by that.
             self._ekf.shift_frame(geodetic_to_ned(*old, *new))
-            if self._fake_hold_ne is not None:
-                self._fake_hold_ne = None
+            self._fake_hold_ne = None
         log.info("NED origin moved to lat %.7f lon %.7f alt %.2f m", *new)
 
     @property
@@ -247,8 +249,11 @@ class Estimator:
             if self._align.ready():
                 self._start(t)
             return
-        if ekf.predict(t, m.accel_frd_mps2, m.gyro_frd_radps) and not self._aided(t):
-            self._fake_position(t)
+        if ekf.predict(t, m.accel_frd_mps2, m.gyro_frd_radps):
+            if self._aided(t):
+                self._fake_hold_ne = None
+            else:
+                self._fake_position(t)
 
     def _start(self, t: int) -> None:
         a = self._align.result(math.radians(self._p[EKF2_MAG_DECL]))
