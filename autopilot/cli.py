@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preload a course's race mission and fence (file or shipped name)")
     p.add_argument("--auto-race", action="store_true",
                    help="with --mission: arm, take off, race and land without a ground station")
+    p.add_argument("--exit-after-race", action="store_true",
+                   help="with --auto-race: exit once landed and disarmed (exit 1 if the "
+                        "sequence failed)")
     p.add_argument("--connect-timeout", type=float, default=20.0,
                    help="seconds to keep trying to reach the simulator")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -77,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     except SimLinkError as e:
         return _fail(str(e), 1)
     stop = {"now": False}
+    code = 0
 
     def _stop(signum, frame):
         stop["now"] = True
@@ -93,11 +97,14 @@ def main(argv: list[str] | None = None) -> int:
                 sequencer.update(cycle.time_us)
                 if sequencer.done:
                     print(sequencer.summary(), flush=True)
+                    if args.exit_after_race:
+                        code = 0 if sequencer.phase.name == "DONE" else 1
+                        break
                     sequencer = None
     finally:
         link.close()
         autopilot.close()
-    return 0
+    return code
 
 
 def _connect(host: str, port: int, timeout_s: float) -> TcpSimLink:

@@ -53,8 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", metavar="FILE", default=None,
                    help="validate a course file and exit (2 on error)")
     p.add_argument("--demo", action="store_true",
-                   help="fly a short take-off with the built-in test controller and print "
-                        "what the referee saw")
+                   help="start a SITL, fly the course with the autopilot (or --demo-flyer "
+                        "test: the built-in test controller) and print what the referee saw")
+    p.add_argument("--demo-flyer", choices=("autopilot", "test"), default="autopilot")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -110,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(str(e))
     if args.demo:
         from sitl.demo import run_demo
-        return run_demo(course, airframe, sim_cfg)
+        return run_demo(course, airframe, sim_cfg, flyer=args.demo_flyer)
 
     sim = Simulation(course, airframe, sim_cfg)
     port = args.port if args.port is not None else SIM_PORT_BASE + args.instance

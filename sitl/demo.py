@@ -67,40 +67,45 @@ def connect_retry(host: str, port: int, timeout_s: float = 20.0, **kw) -> TestFl
             time.sleep(0.1)
 
 
-def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: float = 90.0) -> int:
+def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: float = 300.0,
+             flyer: str = "autopilot") -> int:
+    """Start a SITL process, fly it with ``flyer`` ("autopilot": the real flight stack as its
+    own process; "test": the built-in test flyer) and print what the referee saw."""
     port = free_port_block()
     cmd = [sys.executable, "-m", "sitl.cli", "--course", course.source or course.name,
            "--airframe", airframe.name, "--port", str(port), "--seed", str(cfg.seed),
            "--duration", str(max_sim_s)]
-    print(f"demo: starting {' '.join(cmd[2:])}", flush=True)
+    print(f"demo: starting mavrace-sitl {' '.join(cmd[3:])}", flush=True)
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    pilot = None
+    result = None
     try:
-        o = course.origin
-        flyer = connect_retry("127.0.0.1", port, origin=(o.lat_deg, o.lon_deg, o.alt_m))
-        ref = socket.create_connection(("127.0.0.1", port + 80), timeout=10)
-        ref.setblocking(False)
-        events = _fly(flyer, ref, course)
-        result = None
-        ref.setblocking(True)
-        ref.settimeout(10)
-        buf = b""
-        while result is None:
-            chunk = ref.recv(65536)
-            if not chunk:
-                break
-            buf += chunk
-            while b"\n" in buf:
-                line, buf = buf.split(b"\n", 1)
-                ev = json.loads(line)
-                if ev.get("event") == "result":
-                    result = ev
-                else:
-                    _print_event(ev)
+        ref = _connect_referee(port)
+        if flyer == "autopilot":
+            acmd = [sys.executable, "-m", "autopilot.cli", "--sim", f"tcp:127.0.0.1:{port}",
+                    "--airframe", airframe.name, "--mission", course.source or course.name,
+                    "--auto-race", "--exit-after-race"]
+            print(f"demo: starting mavrace-autopilot {' '.join(acmd[3:])}", flush=True)
+            pilot = subprocess.Popen(acmd, stdout=subprocess.PIPE, text=True)
+            buf = b""
+            while pilot.poll() is None:
+                buf = _pump_events(ref, buf, 0.2)
+            said = pilot.stdout.read().strip()
+            if said:
+                print(f"  autopilot: {said}")
+            proc.terminate()  # the race is over: stop the simulator, which reports the result
+        else:
+            o = course.origin
+            client = connect_retry("127.0.0.1", port, origin=(o.lat_deg, o.lon_deg, o.alt_m))
+            ref.setblocking(False)
+            _fly(client, ref, course)
+        result = _read_result(ref)
         proc.wait(timeout=20)
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            proc.wait(timeout=10)
+        for p in (pilot, proc):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(timeout=10)
     if result is None:
         print("demo: the SITL gave no result", file=sys.stderr)
         return 1
@@ -108,18 +113,67 @@ def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: floa
     for key in ("course", "completed", "gates_passed", "gates_total", "gates_missed",
                 "collisions", "lap_times_s", "race_time_s", "max_speed_mps", "sim_time_s"):
         if key in result:
-            print(f"  {key:<16} {result[key]}")
-    link = result.get("link", {})
-    print(f"  {'exchanges':<16} {link.get('exchanges')}")
-    return 0
+            v = result[key]
+            if isinstance(v, float):
+                v = round(v, 2)
+            elif isinstance(v, list):
+                v = [round(x, 2) for x in v]
+            print(f"  {key:<16} {v}")
+    print(f"  {'exchanges':<16} {result.get('link', {}).get('exchanges')}")
+    return 0 if pilot is None or pilot.returncode == 0 else 1
+
+
+def _connect_referee(port: int, timeout_s: float = 20.0) -> socket.socket:
+    t0 = time.monotonic()
+    while True:
+        try:
+            return socket.create_connection(("127.0.0.1", port + 80), timeout=10)
+        except OSError:
+            if time.monotonic() - t0 > timeout_s:
+                raise
+            time.sleep(0.1)
+
+
+def _pump_events(ref: socket.socket, buf: bytes, timeout_s: float) -> bytes:
+    ref.settimeout(timeout_s)
+    try:
+        chunk = ref.recv(65536)
+    except (TimeoutError, BlockingIOError):
+        return buf
+    buf += chunk
+    while b"\n" in buf:
+        line, buf = buf.split(b"\n", 1)
+        _print_event(json.loads(line))
+    return buf
+
+
+def _read_result(ref: socket.socket) -> dict | None:
+    ref.setblocking(True)
+    ref.settimeout(20)
+    buf = b""
+    while True:
+        chunk = ref.recv(65536)
+        if not chunk:
+            return None
+        buf += chunk
+        while b"\n" in buf:
+            line, buf = buf.split(b"\n", 1)
+            ev = json.loads(line)
+            if ev.get("event") == "result":
+                return ev
+            _print_event(ev)
 
 
 def _print_event(ev: dict) -> None:
     kind = ev.get("event")
     if kind in ("hello", "start", "progress"):
         return
-    detail = ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("event",))
-    print(f"  referee: {kind}: {detail}", flush=True)
+    parts = []
+    for k, v in ev.items():
+        if k in ("event", "position_ned_m"):
+            continue
+        parts.append(f"{k}={round(v, 2) if isinstance(v, float) else v}")
+    print(f"  referee: {kind}: {', '.join(parts)}", flush=True)
 
 
 def _fly(flyer: TestFlyerClient, ref: socket.socket, course: Course) -> None:

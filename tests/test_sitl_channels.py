@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import REPO, read_json_lines, sitl_process
 from sitl.camera import FrameDecoder
@@ -77,15 +78,17 @@ def test_referee_channel_streams_events_and_result(tmp_path):
     assert truth[0].startswith("time_s,north_m") and len(truth) > 100
 
 
-def test_demo_exits_zero_and_leaves_no_process():
-    r = subprocess.run([sys.executable, "-m", "sitl.cli", "--demo"], cwd=REPO,
-                       capture_output=True, text=True, timeout=300)
+@pytest.mark.parametrize("flyer", ["autopilot", "test"])
+def test_demo_exits_zero_and_leaves_no_process(flyer):
+    r = subprocess.run([sys.executable, "-m", "sitl.cli", "--demo", "--demo-flyer", flyer],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "referee verdict" in r.stdout and "gates_passed" in r.stdout
-    assert "completed        True" in r.stdout
+    assert "completed        True" in r.stdout and "collisions       0" in r.stdout
     assert "Traceback" not in r.stderr
-    ps = subprocess.run(["pgrep", "-f", "sitl.cli --course"], capture_output=True, text=True)
-    assert ps.stdout.strip() == ""
+    for pattern in ("sitl.cli --course", "autopilot.cli --sim"):
+        ps = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True)
+        assert ps.stdout.strip() == "", pattern
 
 
 def test_bad_inputs_give_one_line_and_exit_2(tmp_path):
