@@ -1,7 +1,13 @@
 """``mavrace-autopilot``: the flight stack, connected to a simulator like PX4 is.
 
     mavrace-autopilot --sim tcp:127.0.0.1:4560 [--params FILE] [--log DIR]
-                      [--mission COURSE] [--auto-race]
+                      [--mission COURSE] [--auto-race] [--params-file FILE]
+                      [--gcs-host HOST] [--gcs-api-port 14540] [--gcs-port 14550] [--no-gcs]
+
+The MAVLink endpoint sends, as PX4 SITL does, to HOST:14540 (API) and HOST:14550 (ground
+station); MAVSDK and MAVProxy listen there (``udpin://0.0.0.0:14540``). ``--params-file``
+keeps the parameters set over MAVLink (non-default values, saved atomically on change and on
+exit) and loads them at start, between the airframe defaults and ``--params``.
 
 ``--mission COURSE`` preloads the course's race mission and fence as if a ground station had
 uploaded them; ``--auto-race`` then arms, takes off, races and lands by itself (for scripts
@@ -14,6 +20,7 @@ import argparse
 import logging
 import signal
 import sys
+import time
 from pathlib import Path
 
 from autopilot.control.airframes import AirframeParamsError, airframe_params
@@ -45,6 +52,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "sequence failed)")
     p.add_argument("--connect-timeout", type=float, default=20.0,
                    help="seconds to keep trying to reach the simulator")
+    p.add_argument("--gcs-host", default="127.0.0.1",
+                   help="where the MAVLink links send (default: %(default)s)")
+    p.add_argument("--gcs-api-port", type=int, default=14540,
+                   help="MAVLink API/offboard port on --gcs-host (default: %(default)s)")
+    p.add_argument("--gcs-port", type=int, default=14550,
+                   help="MAVLink ground-station port on --gcs-host (default: %(default)s)")
+    p.add_argument("--gcs-local-ports", default="14580,18570",
+                   help="our own UDP ports for the two links, 0 = any (default: %(default)s)")
+    p.add_argument("--no-gcs", action="store_true", help="no MAVLink endpoint")
+    p.add_argument("--params-file", type=Path, default=None,
+                   help="persist parameters set over MAVLink here (loaded at start)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -61,10 +79,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         host, port = parse_sim_address(args.sim)
         params = ParamStore(airframe_params(args.airframe))
+        if args.params_file is not None and args.params_file.exists():
+            _apply_persisted(params, load_param_file(args.params_file))
         if args.params is not None:
             for name, value in load_param_file(args.params).items():
                 params.set(name, value)
         course = load_course(args.mission) if args.mission else None
+        local_ports = tuple(int(x) for x in args.gcs_local_ports.split(","))
+        if len(local_ports) != 2 or not all(0 <= x < 65536 for x in local_ports):
+            raise ValueError(f"--gcs-local-ports: two ports expected, got "
+                             f"{args.gcs_local_ports!r}")
     except (ValueError, ParamError, ParamFileError, CourseError, AirframeParamsError) as e:
         return _fail(str(e))
     if args.auto_race and course is None:
@@ -79,8 +103,19 @@ def main(argv: list[str] | None = None) -> int:
         link = _connect(host, port, args.connect_timeout)
     except SimLinkError as e:
         return _fail(str(e), 1)
+    endpoint = None
+    if not args.no_gcs:
+        from autopilot.mavlink import MavlinkEndpoint
+        try:
+            endpoint = MavlinkEndpoint(autopilot, args.gcs_host,
+                                       (args.gcs_api_port, args.gcs_port), local_ports,
+                                       params_file=args.params_file)
+        except OSError as e:
+            link.close()
+            return _fail(f"MAVLink endpoint: {e}", 1)
     stop = {"now": False}
     code = 0
+    next_poll = 0.0
 
     def _stop(signum, frame):
         stop["now"] = True
@@ -93,6 +128,12 @@ def main(argv: list[str] | None = None) -> int:
                 break
             out = autopilot.step(cycle)
             link.send_actuators(cycle.time_us, out.motors, out.armed)
+            if endpoint is not None:
+                endpoint.note_gps(cycle.gps)
+                wall = time.monotonic()
+                if wall >= next_poll:  # at most 500 Hz: cheap beside a fast lockstep
+                    next_poll = wall + 0.002
+                    endpoint.poll(wall)
             if sequencer is not None:
                 sequencer.update(cycle.time_us)
                 if sequencer.done:
@@ -103,12 +144,22 @@ def main(argv: list[str] | None = None) -> int:
                     sequencer = None
     finally:
         link.close()
+        if endpoint is not None:
+            endpoint.close()
         autopilot.close()
     return code
 
 
+def _apply_persisted(params: ParamStore, values: dict[str, float]) -> None:
+    """Persisted values that no longer validate (renamed, range changed) are skipped."""
+    for name, value in values.items():
+        try:
+            params.set(name, value)
+        except ParamError as e:
+            logging.getLogger("mavrace.autopilot").warning("persisted parameter skipped: %s", e)
+
+
 def _connect(host: str, port: int, timeout_s: float) -> TcpSimLink:
-    import time
     t0 = time.monotonic()
     while True:
         try:

@@ -118,6 +118,24 @@ class Autopilot:
         now = self._now()
         return self.commander.rtl(now, self._make_inputs(now))
 
+    def reposition(self, target_ned_m, yaw_rad: float | None = None) -> Result:
+        """MAV_CMD_DO_REPOSITION: AUTO.LOITER, flying to ``target_ned_m`` and holding there
+        with ``yaw_rad`` (None: face the way there). Refused outside the fence, when not
+        armed or when AUTO.LOITER cannot run."""
+        from autopilot.navigator.base import NavigatorError
+        if not self.commander.armed or self.estimate is None:
+            return Result(False, "Reposition denied: not armed")
+        r = self.set_mode(FlightMode.AUTO_LOITER)
+        if not r.ok:
+            return r
+        if self._task_mode is not FlightMode.AUTO_LOITER or not isinstance(self._task, Hold):
+            self._enter_mode(self._now(), self.estimate, FlightMode.AUTO_LOITER)
+        try:
+            self._task.reposition(target_ned_m, yaw_rad, fence=self.mission.fence)
+        except NavigatorError as e:
+            return Result(False, f"Reposition denied: {e}")
+        return Result(True, "reposition")
+
     def set_offboard_setpoint(self, sp: Setpoint) -> None:
         now = self._now()
         self.offboard, self.offboard_time_us = sp, now

@@ -16,6 +16,7 @@ from missions.frames import ned_to_geodetic
 from sitl.protocol import (BATTERY_STATUS, HEARTBEAT, HIL_GPS, HIL_SENSOR,
                            HIL_STATE_QUATERNION, SENSOR_ACCEL, SENSOR_BARO, SENSOR_GYRO,
                            SENSOR_MAG, FastCodec)
+from sitl.physics import floats
 from sitl.sim import StepOutput
 
 MAV_TYPE_QUADROTOR = 2
@@ -23,6 +24,9 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 SIM_SYSID, SIM_COMPID = 1, 51  # PX4's simulator uses component 51 (MAV_COMP_ID_SIMULATOR... )
+
+
+_ACCEL_GYRO = SENSOR_ACCEL | SENSOR_GYRO  # fresh in every HIL_SENSOR
 
 
 class HilEncoder:
@@ -42,59 +46,70 @@ class HilEncoder:
                                               MAV_STATE_ACTIVE, 3)))
             self._next_heartbeat_us = t + 1_000_000
         s = out.sensors
-        for g in s.get("gps", ()):
-            lat, lon, alt = ned_to_geodetic(g.position_ned_m, self.origin.lat_deg,
-                                            self.origin.lon_deg, self.origin.alt_m)
-            vn, ve, vd = (float(x) for x in g.velocity_ned_mps)
-            cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
-            parts.append(c.encode(HIL_GPS, (
-                g.time_us, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                int(g.eph_m * 100), int(g.epv_m * 100), int(min(math.hypot(vn, ve) * 100, 65534)),
-                _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), int(cog) % 36000, g.fix_type,
-                g.satellites, 0, 0)))
+        gps = s.get("gps")
+        if gps:
+            for g in gps:
+                parts.append(self._gps(g))
         fields = 0
-        mags = s.get("mag", ())
+        mags = s.get("mag")
         if mags:
-            self._last_mag = tuple(float(x) for x in mags[-1].field_frd_gauss)
+            self._last_mag = floats(mags[-1].field_frd_gauss)
             fields |= SENSOR_MAG
-        baros = s.get("baro", ())
+        baros = s.get("baro")
         if baros:
             b = baros[-1]
             self._last_baro = (b.pressure_hpa, b.pressure_alt_m, b.temperature_degc)
             fields |= SENSOR_BARO
+        p, palt, temp = self._last_baro
         for imu in s.get("imu", ()):
-            a, w = imu.accel_frd_mps2, imu.gyro_frd_radps
-            p, palt, temp = self._last_baro
+            # The sample's float tuples: no float() per numpy element.
             parts.append(c.encode(HIL_SENSOR, (
-                imu.time_us, float(a[0]), float(a[1]), float(a[2]), float(w[0]), float(w[1]),
-                float(w[2]), *self._last_mag, p, 0.0, palt, temp,
-                fields | SENSOR_ACCEL | SENSOR_GYRO, 0)))
+                imu.time_us, *imu._accel_frd_mps2, *imu._gyro_frd_radps,
+                *self._last_mag, p, 0.0, palt, temp, fields | _ACCEL_GYRO, 0)))
             fields = 0
         if out.send_state:
             parts.append(self.state_quaternion(out))
-        for bat in s.get("battery", ()):
-            mv = int(max(0.0, min(bat.voltage_v, 65.0)) * 1000)
-            cells = [min(mv // bat.cell_count, 65534)] * bat.cell_count + \
-                [65535] * (10 - bat.cell_count)
-            parts.append(c.encode(BATTERY_STATUS, (
-                int(bat.consumed_mah), -1, 2000, *cells, int(bat.current_a * 100), 0, 1, 3,
-                int(bat.remaining_frac * 100), 0, 0, *([0] * 4), 0, 0)))
+        bats = s.get("battery")
+        if bats:
+            for bat in bats:
+                parts.append(self._battery(bat))
         return b"".join(parts)
+
+    def _gps(self, g) -> bytes:
+        lat, lon, alt = ned_to_geodetic(g.position_ned_m, self.origin.lat_deg,
+                                        self.origin.lon_deg, self.origin.alt_m)
+        vn, ve, vd = floats(g.velocity_ned_mps)
+        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
+        return self.codec.encode(HIL_GPS, (
+            g.time_us, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            int(g.eph_m * 100), int(g.epv_m * 100), int(min(math.hypot(vn, ve) * 100, 65534)),
+            _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), int(cog) % 36000, g.fix_type,
+            g.satellites, 0, 0))
+
+    def _battery(self, bat) -> bytes:
+        mv = int(max(0.0, min(bat.voltage_v, 65.0)) * 1000)
+        cells = [min(mv // bat.cell_count, 65534)] * bat.cell_count + \
+            [65535] * (10 - bat.cell_count)
+        return self.codec.encode(BATTERY_STATUS, (
+            int(bat.consumed_mah), -1, 2000, *cells, int(bat.current_a * 100), 0, 1, 3,
+            int(bat.remaining_frac * 100), 0, 0, *([0] * 4), 0, 0))
 
     def state_quaternion(self, out: StepOutput) -> bytes:
         st = out.state
-        lat, lon, alt = ned_to_geodetic(st.position_ned_m, self.origin.lat_deg,
+        lat, lon, alt = ned_to_geodetic(st._position_ned_m, self.origin.lat_deg,
                                         self.origin.lon_deg, self.origin.alt_m)
         v = st.velocity_ned_mps
-        a = st.specific_force_frd_mps2
-        spd = math.sqrt(float(v @ v)) * 100
+        spd = math.sqrt(float(v @ v)) * 100  # numpy's dot (BLAS rounding), as always
+        vn, ve, vd = st._velocity_ned_mps
+        an, ae, ad = st._specific_force_frd_mps2
         return self.codec.encode(HIL_STATE_QUATERNION, (
-            st.time_us, *(float(x) for x in st.quat_wxyz), *(float(x) for x in st.rates_frd_radps),
+            st.time_us, *st._quat_wxyz, *st._rates_frd_radps,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), int(min(spd, 65535)),
-            int(min(spd, 65535)), _i16(a[0] / 9.80665 * 1000), _i16(a[1] / 9.80665 * 1000),
-            _i16(a[2] / 9.80665 * 1000)))
+            _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), int(min(spd, 65535)),
+            int(min(spd, 65535)), _i16(an / 9.80665 * 1000), _i16(ae / 9.80665 * 1000),
+            _i16(ad / 9.80665 * 1000)))
 
 
 def _i16(x: float) -> int:
-    return int(max(-32768, min(32767, round(float(x)))))
+    r = round(x)  # an int; NaN and Inf raise, as they always did
+    return r if -32768 <= r <= 32767 else (32767 if r > 0 else -32768)

@@ -12,12 +12,11 @@ process seeded by the simulator so a run is reproducible.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import jsbsim
 import numpy as np
 
-from missions.frames import euler_to_quat, quat_to_rotmat
+from missions.frames import quat_to_rotmat
 from missions.course import Pose, Wind
 from sitl.airframe import Airframe
 
@@ -29,20 +28,85 @@ WGS84_A = 6378137.0
 WGS84_E2 = 6.69437999014e-3
 
 jsbsim.FGJSBBase().debug_lvl = 0  # silence JSBSim's start-up banner process-wide
+_new = object.__new__
 
 
-@dataclass(frozen=True)
+def floats(v) -> tuple[float, ...]:
+    """A vector (numpy array or sequence) as a tuple of Python floats."""
+    return tuple(v.tolist()) if type(v) is np.ndarray else tuple(float(x) for x in v)
+
+
+def vector_property(name: str, doc: str) -> property:
+    """Read-only attribute ``name`` of a record (:class:`TrueState`, the IMU sample) that holds
+    a vector as a tuple of floats in slot ``_name`` and shows it as a numpy array, made on first
+    access and kept in slot ``_name_array``. Those records are built at the IMU rate and read
+    mostly by scalar code (sensors, referee, link), which takes ``_name`` and so never pays for
+    an array it does not need."""
+    tup, arr = f"_{name}", f"_{name}_array"
+
+    def get(self):
+        a = getattr(self, arr, None)
+        if a is None:
+            a = np.array(getattr(self, tup))
+            setattr(self, arr, a)
+        return a
+    return property(get, doc=doc)
+
+
+def vector_slots(names: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(f"_{n}" for n in names) + tuple(f"_{n}_array" for n in names)
+
+
 class TrueState:
-    """Ground truth at ``time_us``. World NED, body FRD."""
-    time_us: int
-    position_ned_m: np.ndarray  # (3,)
-    velocity_ned_mps: np.ndarray  # (3,) relative to the ground
-    quat_wxyz: np.ndarray  # (4,) body -> world
-    rates_frd_radps: np.ndarray  # (3,) body angular rate p, q, r
-    specific_force_frd_mps2: np.ndarray  # (3,) what an ideal accelerometer reads
-    motor_rpm: np.ndarray  # (n,)
-    motor_current_a: np.ndarray  # (n,)
-    on_ground: bool
+    """Ground truth at ``time_us``. World NED, body FRD.
+
+    Fields, in constructor order: ``time_us``; the vectors ``position_ned_m`` (3,),
+    ``velocity_ned_mps`` (3,) relative to the ground, ``quat_wxyz`` (4,) body -> world,
+    ``rates_frd_radps`` (3,) body rates p, q, r, ``specific_force_frd_mps2`` (3,) what an ideal
+    accelerometer reads, ``motor_rpm`` (n,), ``motor_current_a`` (n,); ``on_ground``.
+
+    The vectors read as numpy arrays (made on first access: see :func:`vector_property`); the
+    same values as tuples of floats are ``_position_ned_m`` and so on. Immutable by convention:
+    one is built per IMU period and shared by the sensors, the referee and the link, so never
+    modify it or its arrays. ``FIELDS`` lists the fields (it has slots, no ``vars()``).
+    """
+    FIELDS = ("time_us", "position_ned_m", "velocity_ned_mps", "quat_wxyz", "rates_frd_radps",
+              "specific_force_frd_mps2", "motor_rpm", "motor_current_a", "on_ground")
+    VECTORS = FIELDS[1:-1]
+    __slots__ = ("time_us", "on_ground") + vector_slots(VECTORS)
+
+    position_ned_m = vector_property("position_ned_m", "(3,) NED, metres")
+    velocity_ned_mps = vector_property("velocity_ned_mps", "(3,) NED, relative to the ground")
+    quat_wxyz = vector_property("quat_wxyz", "(4,) body -> world")
+    rates_frd_radps = vector_property("rates_frd_radps", "(3,) body angular rate p, q, r")
+    specific_force_frd_mps2 = vector_property("specific_force_frd_mps2",
+                                              "(3,) what an ideal accelerometer reads")
+    motor_rpm = vector_property("motor_rpm", "(n,)")
+    motor_current_a = vector_property("motor_current_a", "(n,)")
+
+    def __init__(self, time_us: int, position_ned_m, velocity_ned_mps, quat_wxyz,
+                 rates_frd_radps, specific_force_frd_mps2, motor_rpm, motor_current_a,
+                 on_ground: bool):
+        self.time_us, self.on_ground = time_us, on_ground
+        for name, value in zip(self.VECTORS, (position_ned_m, velocity_ned_mps, quat_wxyz,
+                                              rates_frd_radps, specific_force_frd_mps2,
+                                              motor_rpm, motor_current_a)):
+            setattr(self, f"_{name}", floats(value))
+            setattr(self, f"_{name}_array", value)  # read back as given
+
+    def __repr__(self) -> str:
+        vectors = ", ".join(f"{n}={getattr(self, n)!r}" for n in self.VECTORS)
+        return f"TrueState(time_us={self.time_us!r}, {vectors}, on_ground={self.on_ground!r})"
+
+
+def _diverged(v: list[float]) -> bool:
+    """:meth:`Multirotor.diverged` of node values ``v`` (:meth:`Multirotor.read`): a velocity
+    component beyond 500 ft/s, a body rate beyond 150 rad/s, or any of them or of the Euler
+    angles not finite (a range test is False for NaN, so it also catches those)."""
+    _, _, _, vn, ve, vd, phi, theta, psi, p, q, r = v[:12]
+    return not (-500.0 <= vn <= 500.0 and -500.0 <= ve <= 500.0 and -500.0 <= vd <= 500.0
+                and -150.0 <= p <= 150.0 and -150.0 <= q <= 150.0 and -150.0 <= r <= 150.0
+                and math.isfinite(phi) and math.isfinite(theta) and math.isfinite(psi))
 
 
 def _geodetic_to_ecef(lat_rad: float, lon_rad: float, h_m: float) -> np.ndarray:
@@ -108,7 +172,13 @@ class Multirotor:
         self._motor_nodes = [node(f"propulsion/engine[{i}]/propeller-rpm")
                              for i in range(self.n_motors)] + \
             [node(f"propulsion/engine[{i}]/current-amperes") for i in range(self.n_motors)]
+        # Bound methods of the node handles: the per-step loops call them directly.
+        self._throttle_setters = [n.set_double_value for n in self._throttle_nodes]
+        self._getters = [n.get_double_value for n in self._state_nodes + self._motor_nodes]
+        self._wind_setters = [node(f"atmosphere/wind-{d}-fps").set_double_value
+                              for d in ("north", "east", "down")]
         self._cmd = [0.0] * self.n_motors
+        self._dt_us = int(round(self.dt_s * 1e6))  # what step(1) adds to time_us
         self.time_us = 0
         self.resets = 0
         self._rm, self._rn, self._lat0_deg, self._lon0_deg = rm, rn, origin_lat_deg, origin_lon_deg
@@ -117,6 +187,7 @@ class Multirotor:
         lat_r, lon_r = math.radians(lat), math.radians(lon)
         self._r_ecef_ned = _ecef_to_ned_rotation(lat_r, lon_r)
         self._ecef0 = _geodetic_to_ecef(lat_r, lon_r, origin_alt_m - start.down_m)
+        self._ecef0_list, self._start_list = self._ecef0.tolist(), self._start_ned.tolist()
         if start.down_m >= -0.05:
             self._settle()
         self._apply_wind()
@@ -136,12 +207,11 @@ class Multirotor:
             raise RuntimeError("JSBSim rejected the initial conditions")
         fdm["propulsion/set-running"] = -1
 
-    def diverged(self) -> bool:
+    def diverged(self, values: list[float] | None = None) -> bool:
         """True once the integration has left physical ground (NaN, or body rates beyond
-        anything a rigid quadrotor survives): only a wreck tumbling on stiff contacts does it."""
-        v = [n.get_double_value() for n in self._state_nodes[3:12]]
-        return not all(math.isfinite(x) for x in v) or max(abs(x) for x in v[6:9]) > 150.0 \
-            or max(abs(x) for x in v[0:3]) > 500.0
+        anything a rigid quadrotor survives): only a wreck tumbling on stiff contacts does it.
+        ``values``: what :meth:`read` returned now, if the caller has it."""
+        return _diverged(values if values is not None else [g() for g in self._getters])
 
     def reset_on_ground(self) -> None:
         """Put a wreck back at rest on the ground where it lies, motors stopped."""
@@ -168,52 +238,91 @@ class Multirotor:
             node.set_double_value(c)
 
     def _apply_wind(self) -> None:
+        # Runs every physics step when gusty: scalar arithmetic (the same bits as numpy's
+        # element-wise) and property handles instead of name lookups.
         w = self.wind
+        g = self.gust_ned_mps.tolist()
         if w.gust_std_mps > 0:
             # First-order Gauss-Markov gust: g' = -g/tau + sigma*sqrt(2/tau)*white
             a = math.exp(-self.dt_s / w.gust_tau_s)
-            self.gust_ned_mps = a * self.gust_ned_mps + w.gust_std_mps * math.sqrt(1 - a * a) \
-                * self.rng.standard_normal(3)
-        total = np.asarray(w.mean_ned_mps) + self.gust_ned_mps
+            c = w.gust_std_mps * math.sqrt(1 - a * a)
+            z = self.rng.standard_normal(3).tolist()
+            g = [a * g[0] + c * z[0], a * g[1] + c * z[1], a * g[2] + c * z[2]]
+            self.gust_ned_mps = np.array(g)
         if w.gust_std_mps > 0 or any(w.mean_ned_mps):
-            self.fdm["atmosphere/wind-north-fps"] = total[0] / FT
-            self.fdm["atmosphere/wind-east-fps"] = total[1] / FT
-            self.fdm["atmosphere/wind-down-fps"] = total[2] / FT
+            mean = w.mean_ned_mps
+            for set_value, m, gi in zip(self._wind_setters, mean, g):
+                set_value((m + gi) / FT)
 
     def set_motors(self, motor_cmd) -> None:
         """Per-motor commands in [0, 1], already validated and clamped by the caller."""
         self._cmd = [float(c) for c in motor_cmd]
 
     def step(self, n: int = 1) -> None:
-        fdm = self.fdm
-        for _ in range(n):
-            self._set_throttles()  # JSBSim's FCS may rewrite inputs every frame; set each time
-            fdm.run()
-            if self.wind.gust_std_mps > 0:
-                self._apply_wind()
+        self._run(n)
         self.time_us += int(round(n * self.dt_s * 1e6))
+
+    def step_each(self, n: int) -> None:
+        """``n`` calls of ``step(1)``: the same physics, and time advanced by ``n`` rounded
+        steps (which differs from ``step(n)`` when a step is not a whole microsecond)."""
+        self._run(n)
+        self.time_us += n * self._dt_us
+
+    def _run(self, n: int) -> None:
+        run, setters, cmd = self.fdm.run, self._throttle_setters, self._cmd
+        gusty = self.wind.gust_std_mps > 0
+        for _ in range(n):
+            # JSBSim's FCS may rewrite inputs every frame; set each time.
+            for set_value, c in zip(setters, cmd):
+                set_value(c)
+            run()
+            if gusty:
+                self._apply_wind()
 
     # ------------------------------------------------------------------ state
     def position_ned_m(self) -> np.ndarray:
         ecef = np.array([n.get_double_value() for n in self._state_nodes[:3]]) * FT
         return self._start_ned + self._r_ecef_ned @ (ecef - self._ecef0)
 
+    def read(self) -> list[float]:
+        """Every state and motor node value, in the order :meth:`state_from` expects."""
+        return [g() for g in self._getters]
+
     def state(self) -> TrueState:
-        v = [n.get_double_value() for n in self._state_nodes]
-        m = [n.get_double_value() for n in self._motor_nodes]
-        ecef = np.array(v[0:3]) * FT
+        return self.state_from([g() for g in self._getters])
+
+    def state_from(self, v: list[float]) -> TrueState:
+        """The :class:`TrueState` of node values ``v`` read by :meth:`read` at this time.
+
+        Scalar arithmetic replaces numpy's where the result is the same to the bit (element-
+        wise IEEE operations); the ECEF-to-NED product stays a numpy matmul, whose BLAS kernel
+        rounds differently from a scalar dot product.
+        """
+        # Reading order: ECEF position (ft), NED velocity (ft/s), Euler angles, body rates,
+        # total body forces (lbf), gear force, mass (slugs), then rpm and current per motor.
+        ecef0 = self._ecef0_list
+        d = np.array((v[0] * FT - ecef0[0], v[1] * FT - ecef0[1], v[2] * FT - ecef0[2]))
         k = LBF / (v[16] * SLUG)  # pound-force to specific force
-        return TrueState(
-            time_us=self.time_us,
-            position_ned_m=self._start_ned + self._r_ecef_ned @ (ecef - self._ecef0),
-            velocity_ned_mps=np.array(v[3:6]) * FT,
-            quat_wxyz=euler_to_quat(v[6], v[7], v[8]),
-            rates_frd_radps=np.array(v[9:12]),
-            specific_force_frd_mps2=np.array(v[12:15]) * k,
-            motor_rpm=np.array(m[:self.n_motors]),
-            motor_current_a=np.array(m[self.n_motors:]),
-            on_ground=abs(v[15]) > 1e-6,
-        )
+        # missions.frames.euler_to_quat, inlined with its products shared (same rounding).
+        cr, sr = math.cos(v[6] / 2), math.sin(v[6] / 2)
+        cp, sp = math.cos(v[7] / 2), math.sin(v[7] / 2)
+        cy, sy = math.cos(v[8] / 2), math.sin(v[8] / 2)
+        crcp, srsp, srcp, crsp = cr * cp, sr * sp, sr * cp, cr * sp
+        n = self.n_motors
+        ned = (self._r_ecef_ned @ d).tolist()
+        s0 = self._start_list
+        st = _new(TrueState)  # without __init__: the float tuples only
+        st.time_us = self.time_us
+        st._position_ned_m = (s0[0] + ned[0], s0[1] + ned[1], s0[2] + ned[2])
+        st._velocity_ned_mps = (v[3] * FT, v[4] * FT, v[5] * FT)
+        st._quat_wxyz = (crcp * cy + srsp * sy, srcp * cy - crsp * sy, crsp * cy + srcp * sy,
+                         crcp * sy - srsp * cy)
+        st._rates_frd_radps = tuple(v[9:12])
+        st._specific_force_frd_mps2 = (v[12] * k, v[13] * k, v[14] * k)
+        st._motor_rpm = tuple(v[17:17 + n])
+        st._motor_current_a = tuple(v[17 + n:17 + 2 * n])
+        st.on_ground = abs(v[15]) > 1e-6
+        return st
 
     def rotation(self) -> np.ndarray:
         return quat_to_rotmat(self.state().quat_wxyz)

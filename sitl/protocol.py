@@ -13,17 +13,40 @@ counted and dropped.
 """
 from __future__ import annotations
 
+import binascii
 import os
 import socket
 import struct
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
-from pymavlink.generator.mavcrc import x25crc
 
 STX_V2 = 0xFD
 STX_V1 = 0xFE
 _HDR_V2 = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sys comp msgid(lo16) hi8
+_CRC = struct.Struct("<H")
+
+
+def _crc16_portable(data: bytes, crc: int = 0xFFFF) -> int:
+    """MAVLink's X.25 CRC (CRC-16/MCRF4XX) of ``data`` (any bytes-like), continuing ``crc``:
+    the value of ``pymavlink.generator.mavcrc.x25crc``.
+
+    MCRF4XX is CRC-CCITT with the bits of every byte and of the register reflected, so this is
+    binascii's C CRC-CCITT on bit-reversed bytes with the register reversed in and out."""
+    return _rev16(binascii.crc_hqx(bytes(data).translate(_REV8), _rev16(crc)))
+
+
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def _rev16(x: int) -> int:
+    return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
+
+
+try:  # fastcrc, the C CRC that pymavlink itself uses (its dependency), called directly
+    from fastcrc.crc16 import mcrf4xx as crc16
+except ImportError:  # pragma: no cover - not installed: the stdlib route, also in C
+    crc16 = _crc16_portable
 
 
 @dataclass(frozen=True)
@@ -77,12 +100,12 @@ class FastCodec:
         except (OverflowError, struct.error):
             packed = spec.struct.pack(*(_f32_safe(v) for v in values))
         payload = packed.rstrip(b"\x00") or b"\x00"  # MAVLink 2 truncates trailing zeros
-        header = _HDR_V2.pack(STX_V2, len(payload), 0, 0, self.seq, self.sysid, self.compid,
-                              spec.msg_id & 0xFFFF, spec.msg_id >> 16)
+        frame = _HDR_V2.pack(STX_V2, len(payload), 0, 0, self.seq, self.sysid, self.compid,
+                             spec.msg_id & 0xFFFF, spec.msg_id >> 16) + payload
         self.seq = (self.seq + 1) & 0xFF
-        crc = x25crc(header[1:] + payload)
-        crc.accumulate(bytes((spec.crc_extra,)))
-        return header + payload + struct.pack("<H", crc.crc)
+        # CRC over everything after the start byte, then the message's CRC_EXTRA.
+        crc = crc16(frame[1:] + _CRC_EXTRA[spec.msg_id])
+        return frame + _CRC.pack(crc)
 
 
 @dataclass
@@ -98,6 +121,7 @@ class LinkCounters:
 # Every message pymavlink knows: id -> (CRC_EXTRA, largest payload), to validate frames we
 # do not decode, and to reject impossible lengths before waiting for their bytes.
 _KNOWN = {mid: (cls.crc_extra, cls.unpacker.size) for mid, cls in mavlink.mavlink_map.items()}
+_CRC_EXTRA = {mid: bytes((extra,)) for mid, (extra, _size) in _KNOWN.items()}
 
 
 class FrameParser:
@@ -116,73 +140,91 @@ class FrameParser:
         self.counters = LinkCounters()
 
     def feed(self, data: bytes) -> list[tuple[MessageSpec, int, int, tuple]]:
+        # Parse at an offset and drop what was consumed once at the end. With nothing left
+        # over from the last call (the lockstep case: whole frames per read) ``data`` is
+        # parsed where it lies and only an unfinished tail is copied into ``self.buf``.
         buf = self.buf
-        buf += data
+        if buf:
+            buf += data
+            b = buf
+        else:
+            b = data if isinstance(data, (bytes, bytearray)) else bytes(data)
+        n = len(b)
+        i = 0
         out = []
         c = self.counters
-        while buf:
-            stx = buf[0]
+        specs = self.specs
+        while i < n:
+            stx = b[i]
             if stx != STX_V2 and stx != STX_V1:
-                j1, j2 = buf.find(b"\xfd"), buf.find(b"\xfe")
-                j = min(x for x in (j1, j2, len(buf)) if x >= 0)
-                c.garbage_bytes += j
-                del buf[:j]
+                j1, j2 = b.find(b"\xfd", i), b.find(b"\xfe", i)
+                j = min(x for x in (j1, j2, n) if x >= 0)
+                c.garbage_bytes += j - i
+                i = j
                 continue
             v2 = stx == STX_V2
             hdr = 10 if v2 else 6
-            if len(buf) < hdr:
+            if n - i < hdr:
                 break
-            plen = buf[1]
+            plen = b[i + 1]
             if v2:
-                incompat = buf[2]
-                msg_id = buf[7] | (buf[8] << 8) | (buf[9] << 16)
-                sysid, compid = buf[5], buf[6]
+                incompat = b[i + 2]
+                msg_id = b[i + 7] | (b[i + 8] << 8) | (b[i + 9] << 16)
+                sysid, compid = b[i + 5], b[i + 6]
                 signed = incompat & 0x01
                 bad_flags = incompat & ~0x01
             else:
-                msg_id, sysid, compid = buf[5], buf[3], buf[4]
+                msg_id, sysid, compid = b[i + 5], b[i + 3], b[i + 4]
                 signed, bad_flags = 0, 0
             known = _KNOWN.get(msg_id)
             if known is None or plen > known[1] or bad_flags:
                 c.garbage_bytes += 1
-                del buf[:1]
+                i += 1
                 continue
             total = hdr + plen + 2 + (13 if signed else 0)
-            if len(buf) < total:
+            if n - i < total:
                 # Junk that looks like a header would hold a real frame behind it until bytes
                 # that may never come (a lockstep peer waits for our answer): if a complete,
                 # CRC-valid frame already starts further on, this start byte was junk.
-                if _complete_frame_after(buf):
+                if _complete_frame_after(b, i):
                     c.garbage_bytes += 1
-                    del buf[:1]
+                    i += 1
                     continue
                 break
-            crc = x25crc(bytes(buf[1:hdr + plen]))
-            crc.accumulate(bytes((known[0],)))
-            if crc.crc != (buf[hdr + plen] | (buf[hdr + plen + 1] << 8)):
+            end = i + hdr + plen
+            if crc16(b[i + 1:end] + _CRC_EXTRA[msg_id]) != (b[end] | (b[end + 1] << 8)):
                 c.bad_crc += 1
-                del buf[:1]  # resynchronise on the next start byte
+                i += 1  # resynchronise on the next start byte
                 continue
-            payload = bytes(buf[hdr:hdr + plen])
-            del buf[:total]
-            spec = self.specs.get(msg_id)
+            start = i + hdr
+            i += total
+            spec = specs.get(msg_id)
             if spec is None:
                 c.unknown_id += 1
                 continue
-            size = spec.struct.size
-            if len(payload) < size:
-                payload = payload + bytes(size - len(payload))
+            unpacker = spec.struct
+            size = unpacker.size
             c.frames_ok += 1
             if signed:
                 c.signed_frames += 1
             c.by_id[msg_id] = c.by_id.get(msg_id, 0) + 1
-            out.append((spec, sysid, compid, spec.struct.unpack(payload)))
+            if plen < size:  # MAVLink 2 truncated the trailing zeros: put them back
+                values = unpacker.unpack(b[start:end] + bytes(size - plen))
+            elif plen == size:
+                values = unpacker.unpack_from(b, start)  # no copy
+            else:
+                values = unpacker.unpack(b[start:end])  # raises, as it always did
+            out.append((spec, sysid, compid, values))
+        if b is buf:
+            del buf[:i]
+        elif i < n:
+            buf += b[i:]
         return out
 
 
-def _complete_frame_after(buf: bytearray) -> bool:
-    """True if a whole frame with a valid CRC starts somewhere after ``buf[0]``."""
-    i = 0
+def _complete_frame_after(buf, start: int = 0) -> bool:
+    """True if a whole frame with a valid CRC starts somewhere after ``buf[start]``."""
+    i = start
     n = len(buf)
     while True:
         j1, j2 = buf.find(b"\xfd", i + 1), buf.find(b"\xfe", i + 1)
@@ -207,9 +249,7 @@ def _complete_frame_after(buf: bytearray) -> bool:
         end = i + hdr + plen
         if end + 2 + (13 if signed else 0) > n:
             continue
-        crc = x25crc(bytes(buf[i + 1:end]))
-        crc.accumulate(bytes((known[0],)))
-        if crc.crc == (buf[end] | (buf[end + 1] << 8)):
+        if crc16(buf[i + 1:end] + _CRC_EXTRA[msg_id]) == (buf[end] | (buf[end + 1] << 8)):
             return True
 
 
@@ -218,7 +258,8 @@ def recv_spin(conn: socket.socket, spins: int = 300) -> bytes:
     microseconds; polling for that long avoids a sleep and wake-up on each exchange, which on
     a virtual machine costs more than the answer itself. b"" means the peer is gone."""
     try:
-        conn.setblocking(False)
+        if conn.gettimeout() != 0.0:  # often still non-blocking from the last call
+            conn.setblocking(False)  # (a system call, even when it changes nothing)
         for _ in range(spins):
             try:
                 return conn.recv(65536)

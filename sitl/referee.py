@@ -433,13 +433,19 @@ class Referee:
                on_ground: bool) -> list[RefereeEvent]:
         """Judge one physics step ending at ``time_us`` with the vehicle at
         ``position_ned_m`` (3,) moving at ``velocity_ned_mps`` (3,). Returns its events."""
-        st = self._s
         p = tuple(position_ned_m.tolist()) if isinstance(position_ned_m, np.ndarray) \
             else tuple(float(x) for x in position_ned_m)
-        vn, ve, vd = (velocity_ned_mps.tolist() if isinstance(velocity_ned_mps, np.ndarray)
-                      else [float(x) for x in velocity_ned_mps])
+        v = tuple(velocity_ned_mps.tolist()) if isinstance(velocity_ned_mps, np.ndarray) \
+            else tuple(float(x) for x in velocity_ned_mps)
+        return self.judge(int(time_us), p, v, on_ground)
+
+    def judge(self, time_us: int, p: tuple[float, float, float],
+              v: tuple[float, float, float], on_ground: bool) -> list[RefereeEvent]:
+        """:meth:`update` for a caller that already has ``time_us`` as an int and the position
+        and velocity as tuples of three floats (the simulator's :class:`TrueState` does)."""
+        st = self._s
+        vn, ve, vd = v
         speed = math.sqrt(vn * vn + ve * ve + vd * vd)
-        time_us = int(time_us)
         ev: list[RefereeEvent] = []
         first = st.prev_time_us is None
         if not first and time_us < st.prev_time_us:
@@ -464,7 +470,7 @@ class Referee:
 
         if not first and self.n_gates:
             self._gates_step(p0, p, step_m, time_us, speed, ev)
-        self._collisions_step(p, (vn, ve, vd), speed, time_us, ev)
+        self._collisions_step(p, v, speed, time_us, ev)
         if self.course.fence is not None and not on_ground:
             self._fence_step(p, time_us, ev)
         if self._goal is not None and st.goal_us is None and st.start_us is not None:

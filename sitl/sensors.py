@@ -19,8 +19,10 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from missions.frames import GRAVITY_MPS2, quat_to_rotmat
-from sitl.physics import TrueState
+from missions.frames import GRAVITY_MPS2
+from sitl.physics import TrueState, floats, vector_property, vector_slots
+
+_new = object.__new__  # builds a sample without running its __init__
 
 
 class SensorConfigError(ValueError):
@@ -96,20 +98,37 @@ class SensorConfig:
         return cfg
 
 
-@dataclass(frozen=True)
+# The samples are immutable by convention: never modify one or its arrays. They are not frozen
+# dataclasses, which pay an object.__setattr__ per field on construction.
 class ImuSample:
-    time_us: int
-    accel_frd_mps2: np.ndarray
-    gyro_frd_radps: np.ndarray
+    """``time_us``, ``accel_frd_mps2`` (3,), ``gyro_frd_radps`` (3,). Built at the IMU rate, so
+    like :class:`TrueState` it holds its vectors as float tuples (``_accel_frd_mps2``, what the
+    link encodes) and makes each numpy array on first access. ``FIELDS`` lists the fields (it
+    has slots, no ``vars()``)."""
+    FIELDS = ("time_us", "accel_frd_mps2", "gyro_frd_radps")
+    VECTORS = FIELDS[1:]
+    __slots__ = ("time_us",) + vector_slots(VECTORS)
+
+    accel_frd_mps2 = vector_property("accel_frd_mps2", "(3,) specific force, FRD")
+    gyro_frd_radps = vector_property("gyro_frd_radps", "(3,) body rates, FRD")
+
+    def __init__(self, time_us: int, accel_frd_mps2, gyro_frd_radps):
+        self.time_us = time_us
+        self._accel_frd_mps2, self._accel_frd_mps2_array = floats(accel_frd_mps2), accel_frd_mps2
+        self._gyro_frd_radps, self._gyro_frd_radps_array = floats(gyro_frd_radps), gyro_frd_radps
+
+    def __repr__(self) -> str:
+        return (f"ImuSample(time_us={self.time_us!r}, accel_frd_mps2={self.accel_frd_mps2!r}, "
+                f"gyro_frd_radps={self.gyro_frd_radps!r})")
 
 
-@dataclass(frozen=True)
+@dataclass
 class MagSample:
     time_us: int
     field_frd_gauss: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass
 class BaroSample:
     time_us: int
     pressure_hpa: float
@@ -117,7 +136,7 @@ class BaroSample:
     temperature_degc: float
 
 
-@dataclass(frozen=True)
+@dataclass
 class GpsSample:
     time_us: int
     position_ned_m: np.ndarray  # converted to lat/lon/alt at the link
@@ -128,7 +147,7 @@ class GpsSample:
     epv_m: float
 
 
-@dataclass(frozen=True)
+@dataclass
 class BatterySample:
     time_us: int
     voltage_v: float
@@ -177,17 +196,27 @@ class _NormalStream:
 
     def __init__(self, rng: np.random.Generator, block: int = 4096):
         self.rng, self.block = rng, block
-        self.buf = rng.standard_normal(block)
+        self._refill()
+
+    def _refill(self) -> None:
+        self.buf = self.rng.standard_normal(self.block)
         self.i = 0
 
     def __call__(self, n: int | None = None):
         k = 1 if n is None else n
         if self.i + k > self.block:
-            self.buf = self.rng.standard_normal(self.block)
-            self.i = 0
+            self._refill()
         out = self.buf[self.i:self.i + k]
         self.i += k
         return float(out[0]) if n is None else out
+
+    def floats(self, n: int) -> list[float]:
+        """The next ``n`` values as a list of floats (same stream as ``__call__``)."""
+        if self.i + n > self.block:
+            self._refill()
+        i = self.i
+        self.i = i + n
+        return self.buf[i:i + n].tolist()  # cheaper than float() of each element
 
 
 class SensorSuite:
@@ -198,14 +227,17 @@ class SensorSuite:
         self.cfg = cfg
         self.randn = _NormalStream(rng)
         self.origin_alt_m = origin_alt_m
-        # IMU state as one 6-vector: gyro (rad/s) then accel (m/s^2).
+        # IMU state as one 6-vector: gyro (rad/s) then accel (m/s^2). The IMU runs at 250 Hz,
+        # so its arithmetic is on lists of floats (numpy's per-call cost dominates at length 6;
+        # element-wise IEEE arithmetic is the same to the bit either way).
         self.imu_bias = self.randn(6) * np.repeat([cfg.gyro_turn_on_bias_std,
                                                   cfg.accel_turn_on_bias_std], 3)
-        self._imu_walk = np.repeat([cfg.gyro_random_walk, cfg.accel_random_walk], 3)
+        self._imu_walk = np.repeat([cfg.gyro_random_walk, cfg.accel_random_walk], 3).tolist()
+        self._imu_walk_dt: tuple[float, list[float]] | None = None  # (dt, walk * sqrt(dt))
         # White noise of a density n sampled at rate 1/T has std n / sqrt(T).
         imu_period_s = 1.0 / cfg.imu_hz
-        self._imu_white = np.repeat([cfg.gyro_noise_density, cfg.accel_noise_density], 3) \
-            / math.sqrt(imu_period_s)
+        self._imu_white = (np.repeat([cfg.gyro_noise_density, cfg.accel_noise_density], 3)
+                           / math.sqrt(imu_period_s)).tolist()
         self.mag_bias = self.randn(3) * cfg.mag_bias_std_gauss
         self.baro_drift_pa = self.randn() * cfg.baro_drift_std_pa
         self.gps_wander = self.randn(3) * cfg.gps_pos_wander_std_m
@@ -222,22 +254,60 @@ class SensorSuite:
                           for k in ("imu", "mag", "baro", "gps", "battery")}
         self.next_us = {k: 0 for k in self.period_us}
         self.last_time_us: int | None = None
+        # (name, period, model, delay line or None when it has no latency), in output order.
+        models = {"imu": self._imu, "mag": self._mag, "baro": self._baro, "gps": self._gps,
+                  "battery": self._battery}
+        self._schedule = [(k, self.period_us[k], models[k],
+                           self.delays[k] if self.delays[k].latency_us else None)
+                          for k in self.delays]
+
+    @property
+    def imu_bias(self) -> np.ndarray:
+        """The IMU bias now, (6,): gyro (rad/s) then accel (m/s^2)."""
+        return np.array(self._imu_bias)
+
+    @imu_bias.setter
+    def imu_bias(self, value) -> None:
+        self._imu_bias = [float(x) for x in value]
 
     # -------------------------------------------------------------- individual models
     def _imu(self, s: TrueState, dt_s: float) -> ImuSample:
         # One draw of 12 normals: 6 for the bias random walk, 6 for the white noise.
-        z = self.randn(12)
+        z = self.randn.floats(12)
+        b = self._imu_bias
         if dt_s > 0:
-            self.imu_bias = self.imu_bias + self._imu_walk * math.sqrt(dt_s) * z[:6]
-        meas = self.imu_bias + self._imu_white * z[6:]
-        return ImuSample(s.time_us, s.specific_force_frd_mps2 + meas[3:],
-                         s.rates_frd_radps + meas[:3])
+            if self._imu_walk_dt is None or self._imu_walk_dt[0] != dt_s:
+                sq = math.sqrt(dt_s)
+                self._imu_walk_dt = (dt_s, [w * sq for w in self._imu_walk])
+            w = self._imu_walk_dt[1]
+            b = self._imu_bias = [b[0] + w[0] * z[0], b[1] + w[1] * z[1], b[2] + w[2] * z[2],
+                                  b[3] + w[3] * z[3], b[4] + w[4] * z[4], b[5] + w[5] * z[5]]
+        n = self._imu_white
+        f = s._specific_force_frd_mps2
+        r = s._rates_frd_radps
+        imu = _new(ImuSample)  # without __init__: the float tuples only
+        imu.time_us = s.time_us
+        imu._accel_frd_mps2 = (f[0] + (b[3] + n[3] * z[9]), f[1] + (b[4] + n[4] * z[10]),
+                               f[2] + (b[5] + n[5] * z[11]))
+        imu._gyro_frd_radps = (r[0] + (b[0] + n[0] * z[6]), r[1] + (b[1] + n[1] * z[7]),
+                               r[2] + (b[2] + n[2] * z[8]))
+        return imu
 
-    def _mag(self, s: TrueState) -> MagSample:
-        r = quat_to_rotmat(s.quat_wxyz)
-        field_frd = r.T @ self.mag_field_ned + self.mag_bias \
-            + self.cfg.mag_noise_std_gauss * self.randn(3)
-        return MagSample(s.time_us, field_frd)
+    def _mag(self, s: TrueState, dt_s: float = 0.0) -> MagSample:
+        # missions.frames.quat_to_rotmat on floats (the same expressions, the same bits); the
+        # product stays numpy's, whose BLAS kernel rounds unlike a scalar dot product.
+        w, x, y, z = s._quat_wxyz
+        r = np.array((
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        )).reshape(3, 3)
+        f = (r.T @ self.mag_field_ned).tolist()
+        b = self.mag_bias.tolist()
+        k = self.cfg.mag_noise_std_gauss
+        e = self.randn.floats(3)
+        return MagSample(s.time_us, np.array((f[0] + b[0] + k * e[0], f[1] + b[1] + k * e[1],
+                                              f[2] + b[2] + k * e[2])))
 
     def _baro(self, s: TrueState, dt_s: float) -> BaroSample:
         c = self.cfg
@@ -245,7 +315,7 @@ class SensorSuite:
             a = math.exp(-dt_s / c.baro_drift_tau_s)
             self.baro_drift_pa = a * self.baro_drift_pa + c.baro_drift_std_pa \
                 * math.sqrt(1 - a * a) * self.randn()
-        alt = self.origin_alt_m - float(s.position_ned_m[2])
+        alt = self.origin_alt_m - s._position_ned_m[2]
         p = isa_pressure_pa(alt) + self.baro_drift_pa + c.baro_noise_std_pa \
             * self.randn()
         temp = 15.0 - 0.0065 * alt
@@ -276,26 +346,20 @@ class SensorSuite:
         """Measurements due at ``s.time_us`` after their latency, keyed by sensor name."""
         now = s.time_us
         nxt = self.next_us
-        for k, period in self.period_us.items():
-            if now < nxt[k]:
-                continue
-            dt = period * 1e-6 if nxt[k] > 0 else 0.0
-            if k == "imu":
-                m = self._imu(s, dt)
-            elif k == "mag":
-                m = self._mag(s)
-            elif k == "baro":
-                m = self._baro(s, dt)
-            elif k == "gps":
-                m = self._gps(s, dt)
-            else:
-                m = self._battery(s, dt)
-            self.delays[k].push(now, m)
-            nxt[k] = max((nxt[k] or now) + period, now + 1)
         out = {}
-        for k, d in self.delays.items():
-            if d.queue:
-                out[k] = d.pop_ready(now)
+        for k, period, model, delay in self._schedule:
+            t = nxt[k]
+            if now >= t:
+                m = model(s, period * 1e-6 if t > 0 else 0.0)
+                t = (t or now) + period
+                nxt[k] = now + 1 if now + 1 > t else t  # max(t, now + 1) without the call
+                if delay is None:  # no latency: delivered at once, no queue
+                    out[k] = [m]
+                    continue
+                delay.queue.append((now, m))
+            if delay is not None and delay.queue:
+                q = delay.queue  # its head is mostly not due yet: then skip the pop_ready call
+                out[k] = delay.pop_ready(now) if q[0][0] + delay.latency_us <= now else []
         return out
 
 

@@ -47,9 +47,10 @@ class SimConfig:
             raise SimConfigError(f"IMU rate must be >= 250 Hz, got {self.sensors.imu_hz:g}")
 
 
-@dataclass(frozen=True)
+@dataclass
 class StepOutput:
-    """What became due at ``time_us``."""
+    """What became due at ``time_us``. Immutable by convention (not ``frozen``: that costs an
+    ``object.__setattr__`` per field, once per IMU period)."""
     time_us: int
     state: TrueState
     sensors: dict  # name -> list of samples (imu, mag, baro, gps, battery)
@@ -75,9 +76,10 @@ class Simulation:
                                    airframe.battery.internal_resistance_ohm)
         self.steps_per_imu = int(round(cfg.physics_hz / cfg.sensors.imu_hz))
         self.dt_s = 1.0 / cfg.physics_hz
-        self._periods = {k: int(round(1e6 / hz)) for k, hz in
-                         (("state", cfg.state_hz), ("rgb", cfg.rgb_hz), ("depth", cfg.depth_hz))}
-        self._next = {k: 0 for k in self._periods}
+        self._imu_dt_s = self.steps_per_imu * self.dt_s  # what the world advances per call
+        # Periods and next due times (us) of HIL_STATE_QUATERNION, the RGB and depth cameras.
+        self._periods = [int(round(1e6 / hz)) for hz in (cfg.state_hz, cfg.rgb_hz, cfg.depth_hz)]
+        self._next = [0, 0, 0]
         self.state = self.vehicle.state()
         self.clamped_commands = 0
         self._rgb = self._depth = None
@@ -91,8 +93,13 @@ class Simulation:
     def sanitize_motors(self, motor_cmd) -> list[float]:
         """Clamp to [0, 1]; NaN and Inf become 0. Counts every value that had to change."""
         n = self.vehicle.n_motors
-        if len(motor_cmd) >= n and all(0.0 <= c <= 1.0 for c in motor_cmd[:n]):
-            return list(motor_cmd[:n])  # the common case; NaN fails the comparison
+        if len(motor_cmd) >= n:
+            cmd = list(motor_cmd[:n])
+            for c in cmd:
+                if not 0.0 <= c <= 1.0:  # NaN fails the comparison too
+                    break
+            else:
+                return cmd  # the common case
         out = []
         for i in range(n):
             c = float(motor_cmd[i]) if i < len(motor_cmd) else 0.0
@@ -111,32 +118,34 @@ class Simulation:
 
     def advance(self, motor_cmd) -> StepOutput:
         """Apply ``motor_cmd`` (per motor, [0, 1]) and advance one IMU period."""
-        self.vehicle.set_motors(self.sanitize_motors(motor_cmd))
-        for _ in range(self.steps_per_imu):
-            self.vehicle.step(1)
-        if self.vehicle.diverged():
+        vehicle = self.vehicle
+        vehicle.set_motors(self.sanitize_motors(motor_cmd))
+        vehicle.step_each(self.steps_per_imu)
+        v = vehicle.read()  # read once: the divergence test and the state share it
+        if vehicle.diverged(v):
             log.warning("physics diverged at t=%.3f s (a wreck tumbling on the ground); the "
                         "vehicle is put back at rest where it lies", self.time_us / 1e6)
-            self.vehicle.reset_on_ground()
-        self.world.step(self.steps_per_imu * self.dt_s)
+            vehicle.reset_on_ground()
+            v = vehicle.read()
+        self.world.step(self._imu_dt_s)
         # The referee judges at the IMU rate on the swept segment since its last update: at
         # 20 m/s that is 8 cm, far less than a collision sphere's diameter.
-        st = self.state = self.vehicle.state()
-        events = self.referee.update(st.time_us, st.position_ned_m, st.velocity_ned_mps,
-                                     st.on_ground)
+        st = self.state = vehicle.state_from(v)
+        events = self.referee.judge(st.time_us, st._position_ned_m, st._velocity_ned_mps,
+                                    st.on_ground)
         return self._output(events)
 
     def _output(self, events: list) -> StepOutput:
         now = self.vehicle.time_us
-        due = {}
-        for k, period in self._periods.items():
-            due[k] = now >= self._next[k]
-            if due[k]:
-                self._next[k] += period
-                if self._next[k] <= now:
-                    self._next[k] = now + period
-        return StepOutput(now, self.state, self.sensors.sample(self.state), events,
-                          due["state"], due["rgb"], due["depth"])
+        nxt, periods = self._next, self._periods
+        due = [False, False, False]  # state, rgb, depth
+        for i in (0, 1, 2):
+            if now >= nxt[i]:
+                due[i] = True
+                nxt[i] += periods[i]
+                if nxt[i] <= now:
+                    nxt[i] = now + periods[i]
+        return StepOutput(now, self.state, self.sensors.sample(self.state), events, *due)
 
     # -------------------------------------------------------------- cameras
     def render(self, kind: str):

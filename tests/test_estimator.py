@@ -24,6 +24,7 @@ from autopilot.estimator.alignment import (AlignmentAccumulator, alignment_sensi
 from autopilot.estimator.ekf import (ACC_B, ATT, GYR_B, MAG_B, MAG_E, N_STATES, POS, VEL,
                                      EkfConfig, ErrorStateEkf, error_transition,
                                      propagate_nominal, quat_from_rotvec, skew)
+from autopilot.estimator.estimator import BARO_FUSE_INTERVAL_US
 from autopilot.estimator.gating import innovation_test_ratios, passes
 from autopilot.estimator.history import StateHistory, time_of_validity_us
 from autopilot.messages import BaroMeasurement, GpsMeasurement, ImuMeasurement, MagMeasurement
@@ -608,7 +609,7 @@ def test_baro_step_is_rejected_and_counted(flight):
     t0 = flight.race_us + 4_000_000
     r = replay(flight, baro_offset=lambda t: 5.0 if t0 <= t < t0 + 2_000_000 else 0.0)
     h = r.est.health()
-    assert h.rejected_baro >= 45  # 2 s of 25 Hz fusion
+    assert h.rejected_baro >= 2_000_000 // BARO_FUSE_INTERVAL_US - 2  # 2 s of fusion
     window = (flight.t_us >= t0) & (flight.t_us <= t0 + 3_000_000)
     assert np.abs(r.pos[window, 2] - flight.pos[window, 2]).max() < 0.3
     assert h.rejected_gps == 0 and r.est.resets == 0

@@ -384,3 +384,96 @@ def test_diverged_flags_nan_and_absurd_rates():
     m.fdm["ic/u-fps"] = 600.0 / 0.3048  # 600 m/s: no multirotor flies that fast
     assert m.fdm.run_ic()
     assert m.diverged()
+
+
+# --------------------------------------------------------------------------- hot path
+VECTORS = ("position_ned_m", "velocity_ned_mps", "quat_wxyz", "rates_frd_radps",
+           "specific_force_frd_mps2", "motor_rpm", "motor_current_a")
+
+
+def reference_state(m: Multirotor) -> dict:
+    """The state as first computed, all numpy (the scalar rewrite must match it bit for bit)."""
+    from missions.frames import euler_to_quat
+    from sitl.physics import FT, SLUG
+    v = [n.get_double_value() for n in m._state_nodes]
+    mo = [n.get_double_value() for n in m._motor_nodes]
+    k = LBF / (v[16] * SLUG)
+    return {"position_ned_m": m._start_ned + m._r_ecef_ned @ (np.array(v[0:3]) * FT - m._ecef0),
+            "velocity_ned_mps": np.array(v[3:6]) * FT,
+            "quat_wxyz": euler_to_quat(v[6], v[7], v[8]), "rates_frd_radps": np.array(v[9:12]),
+            "specific_force_frd_mps2": np.array(v[12:15]) * k,
+            "motor_rpm": np.array(mo[:m.n_motors]), "motor_current_a": np.array(mo[m.n_motors:]),
+            "on_ground": abs(v[15]) > 1e-6}
+
+
+def test_state_is_bit_identical_to_the_numpy_reference():
+    m = make("racer5", down_m=-3.0, yaw_deg=37.0, wind=Wind((1.0, -2.0, 0.0)))
+    m.set_motors([0.5, 0.3, 0.45, 0.32])  # tumble, fall and land
+    seen = set()
+    for _ in range(600):
+        m.step(1)
+        s, ref = m.state(), reference_state(m)
+        for name in VECTORS:
+            a = getattr(s, name)
+            assert a.dtype == ref[name].dtype and a.tobytes() == ref[name].tobytes(), name
+            assert getattr(s, "_" + name) == tuple(ref[name].tolist())
+        assert s.on_ground == ref["on_ground"] and s.time_us == m.time_us
+        seen.add(s.on_ground)
+    assert seen == {False, True}  # in the air, then on the ground
+    assert m.state_from(m.read()).quat_wxyz.tobytes() == s.quat_wxyz.tobytes()
+
+
+def test_step_each_is_repeated_single_steps_and_rounds_time_per_step():
+    a = Multirotor(load_airframe("racer5"), *ORIGIN, Pose(0.0, 0.0, -5.0, 0.0), 600.0)
+    b = Multirotor(load_airframe("racer5"), *ORIGIN, Pose(0.0, 0.0, -5.0, 0.0), 600.0)
+    for m in (a, b):
+        m.set_motors([0.45] * 4)
+    for _ in range(50):
+        for _ in range(2):
+            a.step(1)
+        b.step_each(2)
+    assert a.time_us == b.time_us == 50 * 2 * 1667  # 1666.67 us steps, each rounded
+    for name in VECTORS:
+        assert getattr(a.state(), name).tobytes() == getattr(b.state(), name).tobytes()
+
+
+def test_gusts_are_bit_identical_to_the_numpy_update():
+    import copy
+    w = Wind((2.0, 1.0, 0.0), gust_std_mps=1.5, gust_tau_s=0.5)
+    m = airborne("racer5", wind=w, seed=4)
+    for _ in range(20):
+        g0, rng = m.gust_ned_mps.copy(), copy.deepcopy(m.rng)
+        m._apply_wind()
+        a = math.exp(-m.dt_s / w.gust_tau_s)
+        want = a * g0 + w.gust_std_mps * math.sqrt(1 - a * a) * rng.standard_normal(3)
+        assert m.gust_ned_mps.tobytes() == want.tobytes()
+        total = np.asarray(w.mean_ned_mps) + want
+        assert m.fdm["atmosphere/wind-north-fps"] == total[0] / 0.3048
+        assert m.fdm["atmosphere/wind-down-fps"] == total[2] / 0.3048
+
+
+def test_diverged_agrees_with_its_definition_on_edge_values():
+    from sitl.physics import _diverged
+
+    def definition(v):
+        w = v[3:12]
+        return not all(math.isfinite(x) for x in w) or max(abs(x) for x in w[6:9]) > 150.0 \
+            or max(abs(x) for x in w[0:3]) > 500.0
+    edge = [0.0, -0.0, 3.1, 149.9, 150.0, 150.0001, -150.0, -150.0001, 500.0, 500.0001,
+            -500.0, -501.0, 1e308, math.inf, -math.inf, math.nan]
+    rng = np.random.default_rng(0)
+    for _ in range(20_000):
+        v = [edge[i] for i in rng.integers(len(edge), size=25)]
+        assert _diverged(v) == definition(v), v
+
+
+def test_true_state_built_by_hand_reads_back_as_given():
+    arrays = [np.array([1.0, 2.0, 3.0]), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]),
+              np.zeros(3), np.array([0.0, 0.0, -9.8]), np.full(4, 100.0), np.ones(4)]
+    s = TrueState(7, *arrays, True)
+    for name, a in zip(VECTORS, arrays):
+        assert getattr(s, name) is a  # the very arrays, as a dataclass would hold them
+        assert getattr(s, "_" + name) == tuple(a.tolist())
+    assert s.time_us == 7 and s.on_ground
+    assert TrueState.FIELDS == ("time_us", *VECTORS, "on_ground")
+    assert "position_ned_m=array([1., 2., 3.])" in repr(s)

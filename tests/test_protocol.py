@@ -366,3 +366,161 @@ def test_real_partial_frame_is_kept_waiting():
     assert p.feed(b"\x00\x01" + frame[:30]) == []
     assert bytes(p.buf) == frame[:30]
     assert [v for *_, v in p.feed(frame[30:])] == [values]
+
+
+# --------------------------------------------------------------------------- hot-path rewrites
+def test_crc16_matches_pymavlink_x25crc_with_either_backend():
+    from pymavlink.generator.mavcrc import x25crc_slow
+
+    from sitl.protocol import _crc16_portable, crc16
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        data = rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+        start = int(rng.integers(0, 0x10000))
+        ref = x25crc_slow()
+        ref.crc = start
+        ref.accumulate(data)
+        assert crc16(data, start) == _crc16_portable(data, start) == ref.crc
+        assert crc16(bytearray(data)) == _crc16_portable(memoryview(data)) == x25crc_slow(data).crc
+
+
+class ReferenceParser:
+    """The frame parser as first written (one ``del`` per frame, pymavlink's CRC object): the
+    optimised :class:`FrameParser` must agree with it on every stream, byte for byte."""
+
+    def __init__(self, specs):
+        from pymavlink.generator.mavcrc import x25crc
+        self.x25crc = x25crc
+        self.specs = {s.msg_id: s for s in specs}
+        self.buf = bytearray()
+        self.counts = {"ok": 0, "crc": 0, "unknown": 0, "garbage": 0, "signed": 0}
+        self.known = {mid: (cls.crc_extra, cls.unpacker.size)
+                      for mid, cls in mav2.mavlink_map.items()}
+
+    def _crc_ok(self, buf, i, hdr, plen, extra):
+        crc = self.x25crc(bytes(buf[i + 1:i + hdr + plen]))
+        crc.accumulate(bytes((extra,)))
+        return crc.crc == (buf[i + hdr + plen] | (buf[i + hdr + plen + 1] << 8))
+
+    def _complete_after(self, buf):
+        i, n = 0, len(buf)
+        while True:
+            hits = [x for x in (buf.find(b"\xfd", i + 1), buf.find(b"\xfe", i + 1)) if x >= 0]
+            if not hits:
+                return False
+            i = min(hits)
+            v2 = buf[i] == 0xFD
+            hdr = 10 if v2 else 6
+            if n - i < hdr + 2:
+                return False
+            plen = buf[i + 1]
+            if v2:
+                if buf[i + 2] & ~0x01:
+                    continue
+                msg_id, signed = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16), \
+                    buf[i + 2] & 0x01
+            else:
+                msg_id, signed = buf[i + 5], 0
+            known = self.known.get(msg_id)
+            if known is None or plen > known[1] or \
+                    i + hdr + plen + 2 + (13 if signed else 0) > n:
+                continue
+            if self._crc_ok(buf, i, hdr, plen, known[0]):
+                return True
+
+    def feed(self, data):
+        buf, out, c = self.buf, [], self.counts
+        buf += data
+        while buf:
+            if buf[0] not in (0xFD, 0xFE):
+                j = min(x for x in (buf.find(b"\xfd"), buf.find(b"\xfe"), len(buf)) if x >= 0)
+                c["garbage"] += j
+                del buf[:j]
+                continue
+            v2 = buf[0] == 0xFD
+            hdr = 10 if v2 else 6
+            if len(buf) < hdr:
+                break
+            plen = buf[1]
+            if v2:
+                msg_id, sysid, compid = buf[7] | (buf[8] << 8) | (buf[9] << 16), buf[5], buf[6]
+                signed, bad = buf[2] & 0x01, buf[2] & ~0x01
+            else:
+                msg_id, sysid, compid, signed, bad = buf[5], buf[3], buf[4], 0, 0
+            known = self.known.get(msg_id)
+            if known is None or plen > known[1] or bad:
+                c["garbage"] += 1
+                del buf[:1]
+                continue
+            total = hdr + plen + 2 + (13 if signed else 0)
+            if len(buf) < total:
+                if self._complete_after(buf):
+                    c["garbage"] += 1
+                    del buf[:1]
+                    continue
+                break
+            if not self._crc_ok(buf, 0, hdr, plen, known[0]):
+                c["crc"] += 1
+                del buf[:1]
+                continue
+            payload = bytes(buf[hdr:hdr + plen])
+            del buf[:total]
+            spec = self.specs.get(msg_id)
+            if spec is None:
+                c["unknown"] += 1
+                continue
+            payload += bytes(max(0, spec.struct.size - len(payload)))
+            c["ok"] += 1
+            c["signed"] += bool(signed)
+            out.append((spec, sysid, compid, spec.struct.unpack(payload)))
+        return out
+
+
+def test_parser_agrees_with_the_reference_parser_on_hostile_streams():
+    rng = np.random.default_rng(77)
+    codec = FastCodec(1, 51)
+    pieces = []
+    for _ in range(4000):
+        spec = SPECS[rng.integers(len(SPECS))]
+        frame = bytearray(codec.encode(spec, random_values(spec, rng,
+                                                           zero_tail=int(rng.integers(0, 4)))))
+        r = rng.random()
+        if r < 0.15:
+            frame = bytearray(sign_frame(frame, bytes(13)))
+        elif r < 0.3:
+            frame[int(rng.integers(len(frame)))] ^= 1 << int(rng.integers(8))
+        elif r < 0.4:
+            frame = frame[:int(rng.integers(1, len(frame)))]
+        elif r < 0.5:
+            frame = bytearray(rng.choice([0x00, 0x07, 0xFD, 0xFE], int(rng.integers(1, 30))))
+        elif r < 0.55:  # valid, but not asked for
+            frame = codec.encode(HEARTBEAT, (int(rng.integers(2**32)), 2, 12, 0, 4, 3))
+        elif r < 0.6:
+            frame = pymav_pack(spec, random_values(spec, rng), 1, 51, mavlink1=True)
+        pieces.append(bytes(frame))
+    stream = b"".join(pieces)
+    for kind in (bytes, bytearray, memoryview):
+        ref, new = ReferenceParser(SPECS), FrameParser(SPECS)
+        got, want, i = [], [], 0
+        while i < len(stream):
+            n = int(rng.integers(1, 400))
+            chunk = kind(stream[i:i + n])
+            want += ref.feed(bytes(chunk))
+            got += new.feed(chunk)
+            i += n
+            assert bytes(new.buf) == bytes(ref.buf)
+        assert got == want and len(got) > 1000
+        assert min(ref.counts.values()) > 0  # every path taken
+        c = new.counters
+        assert (c.frames_ok, c.bad_crc, c.unknown_id, c.garbage_bytes, c.signed_frames) == \
+            tuple(ref.counts[k] for k in ("ok", "crc", "unknown", "garbage", "signed"))
+
+
+def test_whole_frames_leave_no_buffer_and_a_tail_is_kept():
+    codec = FastCodec(1, 51)
+    rng = np.random.default_rng(9)
+    frames = [codec.encode(HIL_SENSOR, random_values(HIL_SENSOR, rng)) for _ in range(3)]
+    p = FrameParser(SPECS)
+    assert len(p.feed(frames[0] + frames[1])) == 2 and p.buf == bytearray()
+    assert p.feed(frames[2][:11]) == [] and bytes(p.buf) == frames[2][:11]
+    assert len(p.feed(frames[2][11:] + frames[0])) == 2 and p.buf == bytearray()

@@ -6,6 +6,7 @@ against the physics they model.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -358,13 +359,19 @@ def test_pack_drains_to_empty_with_falling_voltage():
 
 
 # --------------------------------------------------------------------------- determinism
+def sample_fields(x) -> tuple[str, ...]:
+    """Field names of any sample: a dataclass, or a slotted record listing its ``FIELDS``."""
+    return tuple(f.name for f in dataclasses.fields(x)) if dataclasses.is_dataclass(x) \
+        else x.FIELDS
+
+
 def flat(out) -> list:
     rows = []
     for name in sorted(out):
         for t, x in out[name]:
             vals = [t, x.time_us]
-            for v in vars(x).values():
-                vals.extend(np.atleast_1d(np.asarray(v, dtype=float)).tolist())
+            for f in sample_fields(x):
+                vals.extend(np.atleast_1d(np.asarray(getattr(x, f), dtype=float)).tolist())
             rows.append((name, tuple(vals)))
     return rows
 
@@ -378,3 +385,68 @@ def test_same_seed_same_samples_different_seed_different():
     imu_a = [r for r in a if r[0] == "imu"]
     imu_c = [r for r in c if r[0] == "imu"]
     assert all(x != y for x, y in zip(imu_a, imu_c))
+
+
+# --------------------------------------------------------------------------- hot path
+def test_normal_stream_floats_are_the_same_stream_across_refills():
+    from sitl.sensors import _NormalStream
+    a = _NormalStream(np.random.default_rng(5), block=50)
+    b = _NormalStream(np.random.default_rng(5), block=50)
+    for k in range(200):
+        n = 1 + k % 13
+        got = a.floats(n) if k % 2 else [a()] if n == 1 else a(n).tolist()
+        assert got == b.floats(n)
+        assert all(type(x) is float for x in got)
+
+
+def moving_truth(t_us: int) -> TrueState:
+    w = t_us * 1e-6
+    q = euler_to_quat(0.3 * math.sin(w), -0.2 * math.cos(2 * w), 1.5 * w)
+    return truth(t_us, pos=(3.0 * w, -w, -2.0 - w), vel=(3.0, -1.0, -1.0), quat=q,
+                 rates=(0.1 * math.cos(w), 0.2, -0.3 * w),
+                 force=(0.4 * math.sin(3 * w), 0.1, -GRAVITY_MPS2 - w),
+                 motor_current_a=5.0 + w)
+
+
+def test_imu_and_mag_are_bit_identical_to_the_numpy_models():
+    """The scalar IMU and magnetometer models against the numpy formulas they replaced, fed
+    the same normals."""
+    import copy
+    s = suite(seed=9)
+    for k in range(300):
+        st = moving_truth(k * 4000)
+        dt = 0.004 if k else 0.0
+        ref = copy.deepcopy(s)
+        imu = s._imu(st, dt)
+        z = ref.randn(12)
+        bias = ref.imu_bias
+        if dt:
+            bias = bias + np.array(ref._imu_walk) * math.sqrt(dt) * z[:6]
+        meas = bias + np.array(ref._imu_white) * z[6:]
+        assert imu.accel_frd_mps2.tobytes() == (st.specific_force_frd_mps2 + meas[3:]).tobytes()
+        assert imu.gyro_frd_radps.tobytes() == (st.rates_frd_radps + meas[:3]).tobytes()
+        assert s.imu_bias.tobytes() == bias.tobytes()
+        if k % 3 == 0:
+            ref = copy.deepcopy(s)
+            want = quat_to_rotmat(st.quat_wxyz).T @ ref.mag_field_ned + ref.mag_bias \
+                + ref.cfg.mag_noise_std_gauss * ref.randn(3)
+            assert s._mag(st).field_frd_gauss.tobytes() == want.tobytes()
+
+
+def test_imu_sample_built_by_hand_reads_back_as_given():
+    from sitl.sensors import ImuSample
+    a, w = np.array([0.1, 0.2, -9.8]), np.array([0.01, 0.0, -0.02])
+    imu = ImuSample(5, a, w)
+    assert imu.accel_frd_mps2 is a and imu.gyro_frd_radps is w and imu.time_us == 5
+    assert imu._accel_frd_mps2 == (0.1, 0.2, -9.8)
+    assert sample_fields(imu) == ("time_us", "accel_frd_mps2", "gyro_frd_radps")
+
+
+def test_zero_latency_sensors_skip_the_delay_line_but_keep_the_output_shape():
+    cfg = dataclasses.replace(SensorConfig(), mag_latency_s=0.01)
+    s = suite(cfg)
+    got = [s.sample(truth(k * 4000)) for k in range(5)]
+    assert [list(g) for g in got[:3]] == [["imu", "mag", "baro", "gps", "battery"],
+                                          ["imu", "mag", "gps"], ["imu", "mag", "gps"]]
+    assert got[1]["mag"] == [] and len(got[3]["mag"]) == 1  # 10 ms late
+    assert not s.delays["imu"].queue and not s.delays["baro"].queue

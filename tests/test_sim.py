@@ -267,3 +267,37 @@ def test_different_seed_different_gusts():
     a, _, _ = run_sim(5, GUSTS)
     c, _, _ = run_sim(6, GUSTS)
     assert np.abs(a[:, :3] - c[:, :3]).max() > 1e-3
+
+
+# --------------------------------------------------------------------------- hot path
+def test_advance_state_is_the_vehicles_own_state():
+    """advance() reads the nodes once and shares them between the divergence test and the
+    state; the result is the state a fresh read gives, bit for bit."""
+    sm = sim(seed=2)
+    for k in range(300):
+        out = sm.advance(commands(k))
+        fresh = sm.vehicle.state()
+        for name in ("position_ned_m", "velocity_ned_mps", "quat_wxyz", "rates_frd_radps",
+                     "specific_force_frd_mps2", "motor_rpm", "motor_current_a"):
+            assert getattr(out.state, name).tobytes() == getattr(fresh, name).tobytes(), name
+        assert (out.state.time_us, out.state.on_ground) == (fresh.time_us, fresh.on_ground)
+        assert out.time_us == sm.time_us
+
+
+def test_time_advances_by_whole_rounded_physics_steps():
+    # 600 Hz: each 1666.67 us step counts 1667 us, as when each was stepped on its own.
+    sm = sim(physics_hz=600.0, sensors=SensorConfig.from_mapping({"imu_hz": 300}))
+    for k in range(1, 11):
+        assert sm.advance([0.0] * 4).time_us == k * 2 * 1667
+
+
+def test_outputs_keep_their_field_types():
+    sm = sim()
+    out = sm.advance([0.3] * 4)
+    st, imu = out.state, out.sensors["imu"][0]
+    for a in (st.position_ned_m, st.velocity_ned_mps, st.quat_wxyz, st.motor_rpm,
+              imu.accel_frd_mps2, imu.gyro_frd_radps, out.sensors["mag"][0].field_frd_gauss):
+        assert isinstance(a, np.ndarray) and a.dtype == np.float64
+    assert st.velocity_ned_mps is st.velocity_ned_mps  # made once, then kept
+    assert isinstance(st.time_us, int) and isinstance(st.on_ground, bool)
+    assert isinstance(out.send_state, bool) and isinstance(out.rgb_due, bool)

@@ -28,3 +28,10 @@ def innovation_test_ratios(innovation: np.ndarray, innovation_var: np.ndarray,
 def passes(ratios: np.ndarray) -> bool:
     """True when every axis lies inside its gate (PX4 rejects the vector if any axis fails)."""
     return bool(np.max(ratios) <= 1.0)
+
+
+def innovation_test_ratio(innovation: float, innovation_var: float, gate_sd: float) -> float:
+    """:func:`innovation_test_ratios` for one axis, on Python floats."""
+    if not innovation_var > 0.0:
+        raise ValueError("innovation variance must be positive")
+    return innovation * innovation / (gate_sd * gate_sd * innovation_var)
