@@ -113,6 +113,14 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as e:
             link.close()
             return _fail(f"MAVLink endpoint: {e}", 1)
+        endpoint.enable_missions()
+        endpoint.enable_offboard()
+        if course is not None:  # a download returns the preloaded mission
+            try:
+                endpoint.missions.load_mission(autopilot.mission)
+            except ValueError as e:
+                logging.getLogger("mavrace.autopilot").warning(
+                    "preloaded mission not stored for download: %s", e)
     stop = {"now": False}
     code = 0
     next_poll = 0.0

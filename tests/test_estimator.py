@@ -129,6 +129,69 @@ def test_skew_is_the_cross_product():
     np.testing.assert_allclose(skew(a) @ b, np.cross(a, b))
 
 
+def _random_filter(seed: int) -> ErrorStateEkf:
+    """A filter in a random attitude with a random (SPD) covariance."""
+    rng = np.random.default_rng(seed)
+    ekf = ErrorStateEkf(EkfConfig(), 0, euler_to_quat(*rng.uniform(-1.0, 1.0, 3)),
+                        rng.normal(0.0, 0.01, 3), 0.01, np.array([0.21, 0.01, 0.43]))
+    a = rng.standard_normal((N_STATES, N_STATES)) * 0.1
+    p = a @ a.T + 0.01 * np.eye(N_STATES)
+    ekf.kf.P = 0.5 * (p + p.T)  # exactly symmetric
+    return ekf
+
+
+def test_predict_covariance_is_filterpys_with_the_mean_imu_data():
+    """The covariance prediction fills F in place from floats: it must be error_transition at
+    the mean bias-corrected rates and specific force, and P <- F P F' + Q."""
+    ekf = _random_filter(1)
+    p0, b_g = ekf.kf.P.copy(), ekf.gyr_b
+    rng = np.random.default_rng(2)
+    accs, gyrs, t = [], [], 0
+    predicted = False
+    while not predicted:
+        accs.append(np.array([0.3, -0.2, -GRAVITY_MPS2]) + rng.normal(0.0, 0.1, 3))
+        gyrs.append(np.array([0.2, -0.1, 0.4]) + rng.normal(0.0, 0.01, 3))
+        t += 4000
+        predicted = ekf.predict(t, accs[-1], gyrs[-1])
+    dt = t * 1e-6
+    f = error_transition(ekf.r, np.mean(accs, axis=0), np.mean(gyrs, axis=0) - b_g, dt)
+    np.testing.assert_allclose(ekf.kf.F, f, atol=1e-15)
+    q = np.diag(EkfConfig().density_sq() * dt)
+    np.testing.assert_allclose(ekf.kf.P, f @ p0 @ f.T + q, rtol=1e-12, atol=1e-15)
+    assert len(accs) == EkfConfig().predict_period_us // 4000
+
+
+def test_scalar_updates_are_the_joint_kalman_update():
+    """The barometer (one row) and the compass (three rows, fused one after another) give the
+    posterior of filterpy's joint update with the same H and R: same error estimate, same P."""
+    from filterpy.kalman import KalmanFilter
+    from autopilot.estimator.ekf import _H_BARO
+    for rows, seed in ((1, 3), (3, 4)):
+        ekf = _random_filter(seed)
+        rng = np.random.default_rng(seed)
+        h = _H_BARO if rows == 1 else rng.standard_normal((3, N_STATES))
+        y = rng.normal(0.0, 0.3, rows)
+        r = rng.uniform(0.01, 0.1, rows)
+        ref = KalmanFilter(dim_x=N_STATES, dim_z=rows)
+        ref.P = ekf.kf.P.copy()
+        ref.update(y.reshape(-1, 1), R=np.diag(r), H=h)
+        got = []
+        ekf._inject = got.append  # the error estimate, before it goes into the nominal state
+        ph = ekf.kf.P @ h[0]
+        ekf._fuse_sequential(h, tuple(y), tuple(r), ph, float(h[0] @ ph) + r[0])
+        np.testing.assert_allclose(got[0], ref.x[:, 0], rtol=1e-9, atol=1e-13)
+        np.testing.assert_allclose(ekf.kf.P, ref.P, rtol=1e-9, atol=1e-13)
+        np.testing.assert_array_equal(ekf.kf.P, ekf.kf.P.T)  # symmetric by construction
+
+
+def test_std_summary_is_the_array_versions():
+    ekf = _random_filter(5)
+    pos, vel, att = ekf.std_summary()
+    np.testing.assert_allclose(pos, ekf.position_std(), rtol=1e-12)
+    np.testing.assert_allclose(vel, ekf.velocity_std(), rtol=1e-12)
+    np.testing.assert_allclose(att, ekf.attitude_std_ned(), rtol=1e-12)
+
+
 def test_gating_test_ratio_is_px4s():
     # y^2 / (gate^2 S): exactly on the gate -> 1
     s = np.array([0.25, 4.0])
@@ -227,6 +290,7 @@ def test_state_history_interpolates_and_carries_corrections():
         h.append(i * 1000, np.array([float(i), 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
     p, v, ok = h.at(2500)
     assert ok and p[0] == pytest.approx(2.5)
+    assert h.at(2000)[0][0] == 2.0 and h.at(4000)[0][0] == 4.0  # on an entry, the newest
     h.correct(np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 0.5]))
     p, v, ok = h.at(2500)  # a past state plus the corrections made since
     np.testing.assert_allclose(p, [2.5, 1.0, 0.0])
@@ -403,6 +467,8 @@ class Replay:
     imu_calls: int
     gps_s: float
     gps_calls: int
+    all_s: float = 0.0  # total seconds in all the estimator's calls (update_*, estimate)
+    cycles: int = 0  # IMU periods replayed
 
 
 def replay(rec: Recording, params: dict | None = None, set_origin: bool = True,
@@ -416,7 +482,7 @@ def replay(rec: Recording, params: dict | None = None, set_origin: bool = True,
     n = len(rec.steps)
     pos, vel, quat = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 4))
     conv, rej = np.zeros(n, bool), np.zeros(n, int)
-    imu_s = gps_s = 0.0
+    imu_s = gps_s = other_s = 0.0
     imu_calls = gps_calls = 0
     clock = time.thread_time  # CPU time of this thread: other processes do not inflate it
     now_us = 0
@@ -435,19 +501,23 @@ def replay(rec: Recording, params: dict | None = None, set_origin: bool = True,
             imu_s += clock() - t0
             imu_calls += 1
             now_us = i.time_us
-        for g in s.get("mag", ()):
-            est.update_mag(mag_message(g))
-        for b in s.get("baro", ()):
-            m = baro_message(b)
-            if baro_offset is not None:
-                m = BaroMeasurement(m.time_us, m.pressure_hpa,
-                                    m.altitude_amsl_m + baro_offset(m.time_us),
-                                    m.temperature_degc)
+        mags = [mag_message(g) for g in s.get("mag", ())]
+        baros = [baro_message(b) for b in s.get("baro", ())]
+        if baro_offset is not None:
+            baros = [BaroMeasurement(m.time_us, m.pressure_hpa,
+                                     m.altitude_amsl_m + baro_offset(m.time_us),
+                                     m.temperature_degc) for m in baros]
+        t0 = clock()
+        for m in mags:
+            est.update_mag(m)
+        for m in baros:
             est.update_baro(m)
         e = est.estimate()
+        other_s += clock() - t0
         pos[k], vel[k], quat[k] = e.position_ned_m, e.velocity_ned_mps, e.quat_wxyz
         conv[k], rej[k] = e.health.converged, e.health.rejected_gps
-    return Replay(est, pos, vel, quat, conv, rej, imu_s, imu_calls, gps_s, gps_calls)
+    return Replay(est, pos, vel, quat, conv, rej, imu_s, imu_calls, gps_s, gps_calls,
+                  imu_s + gps_s + other_s, n)
 
 
 def attitude_error_deg(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
@@ -643,12 +713,19 @@ def test_reset_forgets_everything_but_a_given_origin(flight, nominal):
 
 
 def test_update_imu_cost(flight, nominal):
-    """CPU: <= 40 us per update_imu on average (the autopilot must run >= 30x real time).
-    Thread CPU time, best of three replays, so that a loaded machine does not fail it."""
+    """CPU: <= 40 us per update_imu on average (the autopilot must run >= 30x real time), and
+    the whole estimator (every update_* and estimate()) <= 40 us per 250 Hz cycle. Thread CPU
+    time, best of three replays, so that a loaded machine does not fail it. (The replay runs
+    the estimator alone, its caches warm: in the autopilot's loop, between the simulator and
+    the controllers, the same calls cost 20-40 % more; see autopilot/estimator/README.md.)"""
     best = nominal.imu_s / nominal.imu_calls
+    best_all = nominal.all_s / nominal.cycles
     for _ in range(2):
         r = replay(flight)
         best = min(best, r.imu_s / r.imu_calls)
+        best_all = min(best_all, r.all_s / r.cycles)
     print(f"\nupdate_imu {best * 1e6:.1f} us/call, "
-          f"update_gps {nominal.gps_s / nominal.gps_calls * 1e6:.1f} us/call")
+          f"update_gps {nominal.gps_s / nominal.gps_calls * 1e6:.1f} us/call, "
+          f"estimator {best_all * 1e6:.1f} us/cycle")
     assert best * 1e6 <= 40.0
+    assert best_all * 1e6 <= 40.0

@@ -23,8 +23,9 @@ Propagation, at the IMU rate on the nominal state (Sola eq. 260), with ``w = w_m
     p <- p + v dt + 1/2 a dt^2
     v <- v + a dt
 
-and on the covariance every ``predict_period_us`` (about 100 Hz, like EKF2's filter update)
-with the mean rates and specific force of the samples since (Sola eq. 269, first order)::
+and on the covariance every ``predict_period_us`` (EKF2_PREDICT_US: 20 ms, every fifth 250 Hz
+sample) with the mean rates and specific force of the samples since (Sola eq. 269, first
+order)::
 
     ddp/dt  = dv
     ddv/dt  = -R [f]x dtheta - R db_a - R a_n
@@ -33,25 +34,27 @@ with the mean rates and specific force of the samples since (Sola eq. 269, first
 
     P <- F P F' + Q,   F = I + A dt,  Q = diag(sigma_i^2 dt)   (continuous densities)
 
-Corrections are filterpy's ``KalmanFilter.update`` (gain and Joseph-form covariance) on the
-error state. With the error state at zero before each update, the linearised measurement of
-an error-state EKF, ``z - h(x_nominal) = H dx + noise``, is a linear Kalman update whose
-measurement is the innovation and whose ``H`` is the Jacobian of ``h``; the posterior ``x``
-*is* the error estimate. It is injected into the nominal state (Sola eq. 282) and the
-covariance is reset for the attitude part (Sola eq. 287: ``P <- G P G'``,
-``G = I - [dtheta/2]x``).
+Corrections are Kalman updates of the error state (gain and Joseph-form covariance). With the
+error state at zero before each update, the linearised measurement of an error-state EKF,
+``z - h(x_nominal) = H dx + noise``, is a linear Kalman update whose measurement is the
+innovation and whose ``H`` is the Jacobian of ``h``; the posterior ``x`` *is* the error
+estimate. It is injected into the nominal state (Sola eq. 282) and the covariance is reset for
+the attitude part (Sola eq. 287: ``P <- G P G'``, ``G = I - [dtheta/2]x``).
 
-Scalar measurements (the barometer) skip filterpy's generic ``update``, whose cost is the
-22x22 algebra of ``I - K H`` whatever the size of ``z``, for the textbook scalar Kalman update
-with the same Joseph-form covariance, written with rank-one terms (:meth:`ErrorStateEkf.
-_fuse_scalar`); vector measurements (GPS, compass, fake position) stay filterpy updates. The
-covariance prediction is filterpy's ``predict``.
+* GPS (position and velocity, one 6-D update) and the fake position: filterpy's
+  ``KalmanFilter.update``.
+* Scalar measurements, the barometer and each axis of the compass (independent noise): the
+  textbook scalar, sequential Kalman update with the same Joseph-form covariance, written with
+  rank-one terms (:meth:`ErrorStateEkf._fuse_sequential`). filterpy's generic update costs the
+  22x22 products of ``I - K H`` whatever the size of ``z``; this one an outer product.
 
-CPU: the filter runs at 250 Hz in one Python process with the simulator, so the per-sample
-work (nominal propagation, the transition matrix) is written on Python floats, which for
-3-vectors cost a fraction of numpy's per-call overhead; the nominal state is kept as tuples of
-floats and handed out as new arrays (:attr:`ErrorStateEkf.p` ...). The covariance algebra stays
-on numpy arrays.
+The covariance prediction is filterpy's ``predict``.
+
+CPU: the filter runs at 250 Hz in one Python process with the simulator, where a numpy call on
+a 3-vector costs far more than its arithmetic. So the per-sample work (nominal propagation, the
+transition matrix's entries, the compass model) is written on Python floats: the nominal state
+lives in tuples of floats, handed out as new arrays (:attr:`ErrorStateEkf.p` ...), and only the
+covariance algebra is numpy.
 """
 from __future__ import annotations
 
@@ -60,6 +63,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from scipy.linalg import lapack as _lapack  # scipy: a dependency of filterpy
 
 from missions.frames import GRAVITY_MPS2
 from autopilot.estimator.gating import innovation_test_ratio
@@ -73,13 +77,12 @@ MAG_E, MAG_B = slice(16, 19), slice(19, 22)
 
 G_NED_MPS2 = np.array([0.0, 0.0, GRAVITY_MPS2])
 _I3 = np.eye(3)
-_DP_DV = (np.arange(0, 3), np.arange(3, 6))  # indices of the diagonal of the F[POS, VEL] block
-_DTH_DBG = (np.arange(6, 9), np.arange(12, 15))  # and of F[ATT, GYR_B]
 # Constant measurement Jacobians.
 _H_GPS = np.eye(6, N_STATES)  # z = (p, v) + noise
 _H_POS_NE = np.eye(2, N_STATES)  # z = (p_n, p_e) + noise
 _H_BARO = np.zeros((1, N_STATES))
 _H_BARO[0, 2], _H_BARO[0, BARO_B] = -1.0, 1.0  # z = -p_d + b_h + noise
+_H_BARO_ROW = _H_BARO[0]
 _GPS_GROUPS = ((0, 1), (2,), (3, 4, 5))  # horizontal position, vertical position, velocity
 
 
@@ -123,14 +126,14 @@ HISTORY_LEN = 125
 MAX_IMU_DT_S = 0.05  # a longer gap is integrated as this long
 RESET_JACOBIAN_MIN_RAD = 1e-3  # attitude corrections below this skip the covariance reset
 # F P F' is symmetric but for rounding (about 1e-16 of P per prediction), which only adds up
-# over many predictions: P is made symmetric again every this many (0.1 s at 100 Hz).
+# over many predictions: P is made symmetric again every this many (0.2 s at 50 Hz).
 SYMMETRIZE_EVERY = 10
 
 
 @dataclass(frozen=True)
 class EkfConfig:
     """Process noise as continuous white-noise densities, and the covariance update period."""
-    predict_period_us: int = 10_000
+    predict_period_us: int = 20_000
     acc_noise: float = 0.02  # m/s^2/sqrt(Hz)
     gyr_noise: float = 1.0e-3  # rad/s/sqrt(Hz)
     acc_b_noise: float = 3.0e-3  # m/s^3/sqrt(Hz)
@@ -171,9 +174,16 @@ class GpsFusion:
 
 # --------------------------------------------------------------------------- pure helpers
 def _inverse(s: np.ndarray) -> np.ndarray:
-    """S^-1 for filterpy: a division for one axis, numpy otherwise (S is at most 6x6)."""
+    """S^-1 for filterpy (``KalmanFilter.inv``): a division for one axis, else LAPACK's LU
+    inverse (getrf, getri: what ``numpy.linalg.inv`` computes, without its per-call overhead,
+    which is most of the cost for S of at most 6x6); numpy's, which raises, if S is singular."""
     if s.shape == (1, 1):
         return np.array([[1.0 / s[0, 0]]])
+    lu, piv, info = _lapack.dgetrf(s)
+    if info == 0:
+        inv, info = _lapack.dgetri(lu, piv)
+        if info == 0:
+            return inv
     return np.linalg.inv(s)
 
 
@@ -188,11 +198,6 @@ def skew(v) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def quat_from_rotvec(rv) -> np.ndarray:
-    """Exp of a rotation vector (rad) as a w-x-y-z quaternion (Sola eq. 101)."""
-    return np.array(_exp(*_floats(rv)))
-
-
 def _exp(x: float, y: float, z: float) -> tuple[float, float, float, float]:
     """Exp(rv) = (cos(|rv|/2), sin(|rv|/2) rv/|rv|) (Sola eq. 101); (1, rv/2) below 1e-12."""
     angle = math.sqrt(x * x + y * y + z * z)
@@ -202,10 +207,21 @@ def _exp(x: float, y: float, z: float) -> tuple[float, float, float, float]:
     return math.cos(0.5 * angle), x * s, y * s, z * s
 
 
+def quat_from_rotvec(rv) -> np.ndarray:
+    """Exp of a rotation vector (rad) as a w-x-y-z quaternion (Sola eq. 101)."""
+    return np.array(_exp(*_floats(rv)))
+
+
 def _rotate(q, x: float, y: float, z: float) -> tuple[float, float, float, float]:
     """q * Exp((x, y, z)), normalised: the attitude turned by a body-frame rotation vector."""
     aw, ax, ay, az = q
-    bw, bx, by, bz = _exp(x, y, z)
+    # b = Exp((x, y, z)) (as _exp, written out)
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        bw, s = 1.0, 0.5
+    else:
+        bw, s = math.cos(0.5 * angle), math.sin(0.5 * angle) / angle
+    bx, by, bz = x * s, y * s, z * s
     # Hamilton product a*b, scalar first
     w = aw * bw - ax * bx - ay * by - az * bz
     i = aw * bx + ax * bw + ay * bz - az * by
@@ -231,7 +247,8 @@ def _propagate(p, v, q, r, f, w, dt: float):
     """Float kernel of :func:`propagate_nominal`: 3-, 4- and 9-sequences in, tuples out.
     (:func:`_rotate` and :func:`_rotmat` written out: this runs at the IMU rate.)"""
     # q_k+1 = q_k * Exp(w dt), Exp(rv) = (cos(|rv|/2), sin(|rv|/2) rv/|rv|) (Sola eq. 101)
-    x, y, z = w[0] * dt, w[1] * dt, w[2] * dt
+    x, y, z = w
+    x, y, z = x * dt, y * dt, z * dt
     angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
         bw, s = 1.0, 0.5
@@ -259,10 +276,11 @@ def _propagate(p, v, q, r, f, w, dt: float):
     ae = 0.5 * ((a10 + b10) * fx + (a11 + b11) * fy + (a12 + b12) * fz)
     ad = 0.5 * ((a20 + b20) * fx + (a21 + b21) * fy + (a22 + b22) * fz) + GRAVITY_MPS2
     # p_k+1 = p_k + v_k dt + 1/2 a dt^2 ;  v_k+1 = v_k + a dt
+    pn, pe, pd = p
     vn, ve, vd = v
     h = 0.5 * dt
-    p1 = (p[0] + (vn + h * an) * dt, p[1] + (ve + h * ae) * dt, p[2] + (vd + h * ad) * dt)
-    return (p1, (vn + an * dt, ve + ae * dt, vd + ad * dt), (qw, qx, qy, qz),
+    return ((pn + (vn + h * an) * dt, pe + (ve + h * ae) * dt, pd + (vd + h * ad) * dt),
+            (vn + an * dt, ve + ae * dt, vd + ad * dt), (qw, qx, qy, qz),
             (b00, b01, b02, b10, b11, b12, b20, b21, b22))
 
 
@@ -284,17 +302,18 @@ def _transition_entries(r, f, w, dt: float) -> list[float]:
     fx, fy, fz = f
     wx, wy, wz = w
     m = -dt
-    # dv <- dv - R [f]x dtheta dt. Column j of R [f]x is R (f x e_j):
-    #   f x e_0 = (0, fz, -fy),  f x e_1 = (-fz, 0, fx),  f x e_2 = (fy, -fx, 0)
-    vel_att = [m * (r01 * fz - r02 * fy), m * (r02 * fx - r00 * fz), m * (r00 * fy - r01 * fx),
-               m * (r11 * fz - r12 * fy), m * (r12 * fx - r10 * fz), m * (r10 * fy - r11 * fx),
-               m * (r21 * fz - r22 * fy), m * (r22 * fx - r20 * fz), m * (r20 * fy - r21 * fx)]
-    # dv <- dv - R db_a dt
-    vel_acc = [m * r00, m * r01, m * r02, m * r10, m * r11, m * r12, m * r20, m * r21, m * r22]
-    # dtheta <- (I - [w]x dt) dtheta,  [w]x = [[0, -wz, wy], [wz, 0, -wx], [-wy, wx, 0]]
-    att_att = [1.0, wz * dt, m * wy, m * wz, 1.0, wx * dt, wy * dt, m * wx, 1.0]
-    # dp <- dp + dv dt ;  dtheta <- dtheta - db_g dt
-    return vel_att + vel_acc + att_att + [dt, dt, dt, m, m, m]
+    return [
+        # F[VEL, ATT]: dv <- dv - R [f]x dtheta dt. Column j of R [f]x is R (f x e_j):
+        #   f x e_0 = (0, fz, -fy),  f x e_1 = (-fz, 0, fx),  f x e_2 = (fy, -fx, 0)
+        m * (r01 * fz - r02 * fy), m * (r02 * fx - r00 * fz), m * (r00 * fy - r01 * fx),
+        m * (r11 * fz - r12 * fy), m * (r12 * fx - r10 * fz), m * (r10 * fy - r11 * fx),
+        m * (r21 * fz - r22 * fy), m * (r22 * fx - r20 * fz), m * (r20 * fy - r21 * fx),
+        # F[VEL, ACC_B]: dv <- dv - R db_a dt
+        m * r00, m * r01, m * r02, m * r10, m * r11, m * r12, m * r20, m * r21, m * r22,
+        # F[ATT, ATT]: dtheta <- (I - [w]x dt) dtheta, [w]x = [[0 -wz wy] [wz 0 -wx] [-wy wx 0]]
+        1.0, wz * dt, m * wy, m * wz, 1.0, wx * dt, wy * dt, m * wx, 1.0,
+        # diag F[POS, VEL]: dp <- dp + dv dt ;  diag F[ATT, GYR_B]: dtheta <- dtheta - db_g dt
+        dt, dt, dt, m, m, m]
 
 
 def error_transition(r: np.ndarray, accel_frd_mps2: np.ndarray, rates_frd_radps: np.ndarray,
@@ -318,8 +337,10 @@ class ErrorStateEkf:
     """The filter. ``predict`` per IMU sample; ``fuse_*`` per measurement; times in us.
 
     The nominal state lives in tuples of floats (``_p``, ``_v``, ``_q``, ``_r`` 9 floats
-    row-major, ``_acc_b`` ...); the properties :attr:`p`, :attr:`v`, :attr:`q`, :attr:`r`,
-    :attr:`rates`, :attr:`acc_b`, :attr:`gyr_b`, :attr:`mag_e`, :attr:`mag_b` give new arrays.
+    row-major, ``_rates``, ``_acc_b``, ``_gyr_b``, ``_mag_e``, ``_mag_b``; replaced, never
+    modified, so they may be kept: the state history and the estimator's output read them);
+    the properties :attr:`p`, :attr:`v`, :attr:`q`, :attr:`r`, :attr:`rates`, :attr:`acc_b`,
+    :attr:`gyr_b`, :attr:`mag_e`, :attr:`mag_b` give them as new arrays.
     """
 
     def __init__(self, cfg: EkfConfig, time_us: int, quat_wxyz: np.ndarray,
@@ -358,7 +379,7 @@ class ErrorStateEkf:
         self.kf.Q = np.zeros((N_STATES, N_STATES))
         self.kf.F = np.eye(N_STATES)
         self._x0 = self.kf.x  # filterpy's zero state
-        self._r_diag = {k: np.zeros((k, k)) for k in range(1, 7)}  # R of each size, for _fuse
+        self._r_mats = {k: np.zeros((k, k)) for k in range(1, 7)}  # R of each size, _fuse
         self._f_flat = self.kf.F.reshape(-1)  # a view: F's IMU-dependent entries go here
         self._h_mag = np.zeros((3, N_STATES))  # compass Jacobian; H[:, MAG_B] = I is constant
         self._h_mag[:, MAG_B] = _I3
@@ -429,16 +450,19 @@ class ErrorStateEkf:
                       else _floats(accel_frd_mps2))
         gx, gy, gz = (gyro_frd_radps.tolist() if isinstance(gyro_frd_radps, np.ndarray)
                       else _floats(gyro_frd_radps))
-        ba, bg = self._acc_b, self._gyr_b
+        bax, bay, baz = self._acc_b
+        bgx, bgy, bgz = self._gyr_b
         # w = w_m - b_g ;  f = a_m - b_a
-        w = self._rates = (gx - bg[0], gy - bg[1], gz - bg[2])
-        f = (ax - ba[0], ay - ba[1], az - ba[2])
+        wx, wy, wz = w = self._rates = (gx - bgx, gy - bgy, gz - bgz)
+        fx, fy, fz = f = (ax - bax, ay - bay, az - baz)
         p, v, self._q, self._r = _propagate(self._p, self._v, self._q, self._r, f, w, dt)
         self._p, self._v = p, v
-        self.history.entries.append((time_us, p, v, self.history.corr_p, self.history.corr_v))
-        sw, sf = self._sum_w, self._sum_f
-        self._sum_w = (sw[0] + w[0], sw[1] + w[1], sw[2] + w[2])
-        self._sum_f = (sf[0] + f[0], sf[1] + f[1], sf[2] + f[2])
+        h = self.history  # StateHistory.append, written out
+        h.entries.append((time_us, p, v, h.corr_p, h.corr_v))
+        swx, swy, swz = self._sum_w
+        sfx, sfy, sfz = self._sum_f
+        self._sum_w = (swx + wx, swy + wy, swz + wz)
+        self._sum_f = (sfx + fx, sfy + fy, sfz + fz)
         self._n_sum += 1
         self._dt_sum += dt
         if self._dt_sum * 1e6 < self.cfg.predict_period_us:
@@ -476,7 +500,7 @@ class ErrorStateEkf:
         With ``x_error = 0``, filterpy's ``y = z - H x`` is the innovation and ``x <- K y``
         the error estimate; filterpy's covariance update is the Joseph form."""
         kf = self.kf
-        r = self._r_diag[len(r_diag)]  # R = diag(r_diag), in a matrix kept for its size
+        r = self._r_mats[len(r_diag)]  # R = diag(r_diag), in the matrix kept for its size
         r.flat[::len(r_diag) + 1] = r_diag
         kf.update(np.array(y, dtype=float)[:, None], R=r, H=h)
         dx = kf.x.ravel().tolist()
@@ -484,9 +508,11 @@ class ErrorStateEkf:
         self.cov_version += 1
         self._inject(dx)
 
-    def _fuse_sequential(self, h: np.ndarray, y, r) -> None:
+    def _fuse_sequential(self, h: np.ndarray, y, r, ph0: np.ndarray, s0: float) -> None:
         """Scalar Kalman updates of the error state, one per row of ``h`` (k, 22), with
-        innovations ``y = z - h(x)`` and independent noise variances ``r`` (k floats).
+        innovations ``y = z - h(x)`` and independent noise variances ``r`` (k floats);
+        ``ph0 = P h_0'`` and ``s0 = h_0 P h_0' + r_0`` of the first row, which the gate has
+        computed already.
 
         For one row ``h`` the algebra is filterpy's ``update`` written for a scalar::
 
@@ -498,24 +524,26 @@ class ErrorStateEkf:
                 =  P + M + M',   M = K (s K / 2 - P h')'
 
         so the Joseph form costs one outer product (O(n^2)) instead of filterpy's O(n^3)
-        products of ``I - K H``, and stays symmetric by construction. With independent noise
-        (diagonal R) the rows may be fused one after another (the textbook sequential update,
-        as EKF2 fuses its compass axes): the linear measurement's posterior is that of the joint
-        update, ``y - h dx`` being the innovation against the state already corrected by the
-        previous rows. The error state is injected once, at the end."""
+        products of ``I - K H``, and keeps a symmetric P exactly symmetric. With independent
+        noise (diagonal R) the rows may be fused one after another (the textbook sequential
+        update, as EKF2 fuses its compass axes): the linear measurement's posterior is that of
+        the joint update, ``y - h dx`` being the innovation against the state already corrected
+        by the previous rows. The error state is injected once, at the end."""
         p = self.kf.P
         dx = None
         for hi, yi, ri in zip(h, y, r):
-            ph = p @ hi  # P h' (P symmetric)
-            s = float(hi @ ph) + ri
-            k = ph / s
             if dx is None:
+                ph, s = ph0, s0
+                k = ph / s
                 dx = k * yi
             else:
+                ph = p @ hi  # P h' (P symmetric)
+                s = float(hi @ ph) + ri
+                k = ph / s
                 dx += k * (yi - float(hi @ dx))
-            m = np.outer(k, (0.5 * s) * k - ph)
-            p += m
-            p += m.T
+            m = np.multiply.outer(k, (0.5 * s) * k - ph)  # M = K (s K / 2 - P h')'
+            m += m.T  # M + M', exactly symmetric (a + b == b + a)
+            p += m  # P <- P + M + M'
         self.cov_version += 1
         self._inject(dx.tolist())
 
@@ -523,7 +551,8 @@ class ErrorStateEkf:
         # Sola eq. 282: p += dp, v += dv, q = q * Exp(dtheta), biases += dbias
         (dpn, dpe, dpd, dvn, dve, dvd, tx, ty, tz, dan, dae, dad, dgn, dge, dgd, dbh,
          den, dee, ded, dmx, dmy, dmz) = dx
-        p, v, ab, gb, me, mb = self._p, self._v, self._acc_b, self._gyr_b, self._mag_e, self._mag_b
+        p, v, ab, gb = self._p, self._v, self._acc_b, self._gyr_b
+        me, mb = self._mag_e, self._mag_b
         self._p = (p[0] + dpn, p[1] + dpe, p[2] + dpd)
         self._v = (v[0] + dvn, v[1] + dve, v[2] + dvd)
         self.history.correct((dpn, dpe, dpd), (dvn, dve, dvd))
@@ -593,13 +622,13 @@ class ErrorStateEkf:
         p_t, _v, _ok = self._state_at(time_valid_us)
         y = float(height_m) - (-p_t[2] + self.baro_b)
         r = std_m * std_m
-        p = self.kf.P
-        # S = h P h' + r = P_dd - 2 P_db + P_bb + r  (h = -e_2' + e_15')
-        s = float(p[2, 2] - 2.0 * p[2, BARO_B] + p[BARO_B, BARO_B]) + r
+        # S = h P h' + r, h = -e_2' + e_15': h (P h') = (P h')_15 - (P h')_2
+        ph = self.kf.P @ _H_BARO_ROW
+        s = float(ph[BARO_B] - ph[2]) + r
         ratio = innovation_test_ratio(y, s, gate_sd)
         ok = ratio <= 1.0
         if ok:
-            self._fuse_sequential(_H_BARO, (y,), (r,))
+            self._fuse_sequential(_H_BARO, (y,), (r,), ph, s)
         return Fusion((y,), (s,), ratio, ok)
 
     def fuse_mag(self, field_frd_gauss: np.ndarray, std_gauss: float,
@@ -622,15 +651,16 @@ class ErrorStateEkf:
                                         mz, 0.0, -mx, r01, r11, r21,
                                         -my, mx, 0.0, r02, r12, r22)
         r = std_gauss * std_gauss
-        # S = diag(H P H') + R
-        sx, sy, sz = ((h @ self.kf.P) * h).sum(axis=1).tolist()
+        # S = diag(H P H') + R, from the columns P h_i' of P H'
+        ph = self.kf.P @ h.T
+        sx, sy, sz = (ph.T * h).sum(axis=1).tolist()
         s = (sx + r, sy + r, sz + r)
         ratio = max(innovation_test_ratio(y[0], s[0], gate_sd),
                     innovation_test_ratio(y[1], s[1], gate_sd),
                     innovation_test_ratio(y[2], s[2], gate_sd))
         ok = ratio <= 1.0
         if ok:
-            self._fuse_sequential(h, y, (r, r, r))
+            self._fuse_sequential(h, y, (r, r, r), ph[:, 0], s[0])
         return Fusion(y, s, ratio, ok)
 
     def fuse_fake_position(self, position_ne_m: np.ndarray, std_m: float) -> None:
@@ -680,9 +710,12 @@ class ErrorStateEkf:
         vel = (sqrt(max(d3, 0.0)), sqrt(max(d4, 0.0)), sqrt(max(d5, 0.0)))
         # (R P_att R')_kk = r_k' P_att r_k for row r_k of R; P_att = [[a b c] [b e f] [c f i]]
         x0, y0, z0, x1, y1, z1, x2, y2, z2 = self._r
-        v0 = a * x0 * x0 + e * y0 * y0 + i * z0 * z0 + 2.0 * (b * x0 * y0 + c * x0 * z0 + f * y0 * z0)
-        v1 = a * x1 * x1 + e * y1 * y1 + i * z1 * z1 + 2.0 * (b * x1 * y1 + c * x1 * z1 + f * y1 * z1)
-        v2 = a * x2 * x2 + e * y2 * y2 + i * z2 * z2 + 2.0 * (b * x2 * y2 + c * x2 * z2 + f * y2 * z2)
+        v0 = (a * x0 * x0 + e * y0 * y0 + i * z0 * z0
+              + 2.0 * (b * x0 * y0 + c * x0 * z0 + f * y0 * z0))
+        v1 = (a * x1 * x1 + e * y1 * y1 + i * z1 * z1
+              + 2.0 * (b * x1 * y1 + c * x1 * z1 + f * y1 * z1))
+        v2 = (a * x2 * x2 + e * y2 * y2 + i * z2 * z2
+              + 2.0 * (b * x2 * y2 + c * x2 * z2 + f * y2 * z2))
         return pos, vel, (sqrt(max(v0, 0.0)), sqrt(max(v1, 0.0)), sqrt(max(v2, 0.0)))
 
     def position_std(self) -> np.ndarray:

@@ -21,9 +21,9 @@ Life cycle:
    the filter stays bounded: 0.5 m before the first fix, EKF2_NOAID_NOISE once GPS has not
    been fused for NOAID_TIMEOUT_US (5 s); shorter outages are dead-reckoned.
 
-Rates: prediction at the IMU rate (covariance every EKF2_PREDICT_US); GPS at its rate; the
-barometer and the compass at 10 Hz at most (``*_FUSE_INTERVAL_US``: samples in between are
-dropped, as EKF2 drops samples faster than its observation interval).
+Rates: prediction at the IMU rate (covariance every EKF2_PREDICT_US, 20 ms); GPS at its rate;
+the barometer at 25 Hz and the compass at 10 Hz at most (``*_FUSE_INTERVAL_US``: samples in
+between are dropped, as EKF2 drops samples faster than its observation interval).
 
 Health: ``converged`` once GPS fusion runs and the tilt, heading, horizontal position and
 velocity standard deviations are below ``CONV_*``; ``gps_fix`` while good fixes keep coming.
@@ -57,7 +57,8 @@ log = logging.getLogger("mavrace.estimator")
 EKF2_PREDICT_US = declare(
     "EKF2_PREDICT_US", 20000, unit="us", min=1000, max=20000, is_int=True,
     description="Covariance prediction period (the nominal state is propagated every IMU "
-                "sample; the covariance once per period with the mean IMU data)")
+                "sample; the covariance once per period with the mean IMU data). 20 ms gives "
+                "the accuracy of 10 ms on the circle8 race for 40 % fewer predictions")
 EKF2_ACC_NOISE = declare(
     "EKF2_ACC_NOISE", 0.02, unit="m/s^2/sqrt(Hz)", min=1e-4, max=1.0,
     description="Accelerometer noise density for covariance prediction (PX4's is a per-step "
@@ -131,10 +132,13 @@ EKF2_NOAID_NOISE = declare(
 ALIGN_DURATION_US = 1_000_000  # IMU data averaged for leveling
 DECLINATION_STD_RAD = math.radians(1.0)  # how far EKF2_MAG_DECL may be off
 # Least time between two fusions of one sensor; samples in between are dropped, as EKF2 drops
-# samples that come faster than its observation interval. 10 Hz is ample for the compass
-# (heading; GPS velocity observes it too in flight) and the barometer (height; GPS too): over
-# the circle8 race (seeds 0-3) the position and velocity RMSE are those of 25 Hz fusion to
-# 0.001, the attitude RMSE within 0.06 deg, for 2.5 times fewer fusions (CPU).
+# samples that come faster than its observation interval. The compass at 10 Hz is ample for
+# the heading (GPS velocity observes it too in flight): over the circle8 race (seeds 0-3) the
+# position and velocity RMSE are those of 25 Hz fusion to 0.001, the attitude RMSE within
+# 0.06 deg, for 2.5 times fewer fusions (CPU). The barometer stays at 25 Hz: at 10 Hz the height
+# and climb rate are as accurate, but they differ enough on the ground after a landing to
+# change how the touchdown logic in autopilot/vehicle.py plays out (the circle8 demo's landing,
+# seed 0, then takes over 60 s instead of 10 s).
 MAG_FUSE_INTERVAL_US = 100_000
 BARO_FUSE_INTERVAL_US = 40_000
 GPS_FIX_TIMEOUT_US = 1_000_000  # no good fix for this long: gps_fix False
@@ -455,6 +459,7 @@ class Estimator:
 
     # ------------------------------------------------------------------ output
     def health(self) -> EstimatorHealth:
+        """Convergence, GPS fix, the latest test ratios and the rejection counts."""
         return self._health(self._converged())
 
     def _health(self, converged: bool) -> EstimatorHealth:
@@ -509,10 +514,7 @@ class Estimator:
             return VehicleEstimate(self._last_imu_us or 0, z, z.copy(),
                                    np.array([1.0, 0.0, 0.0, 0.0]), z.copy(), z.copy(),
                                    z.copy(), inf, inf.copy(), self.health())
-        cache = self._cov_cache
-        if cache is None or cache[0] != ekf.cov_version:
-            cache = self._covariance_summary()
-        _v, cov_ok, std = cache
+        _v, cov_ok, std = self._covariance_summary()
         converged = cov_ok and self._gps_started and self._aided(ekf.time_us)  # _converged()
         # New arrays from the filter's float state: the consumer may keep or modify them.
         arr = np.array

@@ -39,10 +39,11 @@ def time_of_validity_us(stamp_us: int, now_us: int, delay_us: int) -> int:
 class StateHistory:
     """Nominal position and velocity over the last ``maxlen`` IMU samples, with corrections.
 
-    Each entry is ``(time_us, p, v, cp, cv)``, times strictly increasing, where ``cp, cv`` are the running sums of all
-    corrections at the time the entry was written. Entries hold references to 3-sequences
-    that the filter never mutates (it keeps its state in tuples and replaces them), so
-    appending costs no copy. Positions and velocities come back as tuples of floats.
+    Each entry is ``(time_us, p, v, cp, cv)``, times strictly increasing, where ``cp, cv``
+    are the running sums of all corrections at the time the entry was written. Entries hold
+    references to 3-sequences that the filter never mutates (it keeps its state in tuples and
+    replaces them), so appending costs no copy. Positions and velocities come back as tuples of
+    floats.
     """
 
     def __init__(self, maxlen: int):

@@ -17,6 +17,7 @@ Other handlers (missions, fence, rally, offboard) plug in with :meth:`add_handle
 """
 from __future__ import annotations
 
+import dataclasses
 import errno
 import logging
 import socket
@@ -29,7 +30,16 @@ from pymavlink.dialects.v20 import common as mav
 from autopilot.commander import Severity
 from autopilot.mavlink import telemetry as tm
 from autopilot.mavlink.commands import CommandHandler
+from autopilot.mavlink.missions import FENCE as FENCE_TYPE
+from autopilot.mavlink.missions import MISSION as MISSION_TYPE
+from autopilot.mavlink.missions import MissionProtocol, MissionRejected, Outgoing
+from autopilot.mavlink.offboard import (OffboardError, setpoint_from_attitude_target,
+                                        setpoint_from_position_target_global,
+                                        setpoint_from_position_target_local)
 from autopilot.mavlink.params_proto import LIST_BURST, ParamProtocol
+from autopilot.mavlink.race_encoding import items_to_mission, race_to_items, validate_fence_upload
+from autopilot.mission import Mission
+from missions.frames import quat_to_euler
 
 log = logging.getLogger("mavrace.mavlink")
 
@@ -121,6 +131,10 @@ class MavlinkEndpoint:
         self._home_sent = None
         self._reached_count = 0
         self._closed = False
+        self._pollers: list = []  # fn(now_wall_s) -> [(link or None, msg)]
+        self.current_link: Link | None = None  # the link of the message being handled
+        self.missions: "MissionService | None" = None
+        self.offboard: "OffboardService | None" = None
 
     # ------------------------------------------------------------------ wiring
     def add_handler(self, msg_types, handler, capabilities: int = 0) -> None:
@@ -129,6 +143,22 @@ class MavlinkEndpoint:
         for t in msg_types:
             self._handlers[t] = handler
         self._extra_caps |= capabilities
+
+    def add_poller(self, fn) -> None:
+        """``fn(now_wall_s) -> [(link or None, msg)]`` every :meth:`poll` (None: all links)."""
+        self._pollers.append(fn)
+
+    def enable_missions(self) -> "MissionService":
+        """Mission, fence and rally lists over MAVLink (claims MISSION_INT/FENCE/RALLY)."""
+        if self.missions is None:
+            self.missions = MissionService(self)
+        return self.missions
+
+    def enable_offboard(self) -> "OffboardService":
+        """SET_POSITION_TARGET_* / SET_ATTITUDE_TARGET -> offboard setpoints."""
+        if self.offboard is None:
+            self.offboard = OffboardService(self)
+        return self.offboard
 
     def note_gps(self, gps_measurements) -> None:
         """The cycle's GPS measurements (for GPS_RAW_INT)."""
@@ -145,6 +175,16 @@ class MavlinkEndpoint:
             self._receive(link, now_wall_s)
         age = None if self.last_gcs_heartbeat_s is None else now_wall_s - self.last_gcs_heartbeat_s
         self.ap.note_gcs_link_age(age)
+        for fn in self._pollers:
+            try:
+                for link, msg in fn(now_wall_s) or []:
+                    if link is None:
+                        self._broadcast(msg, now_wall_s)
+                    else:
+                        self._send(link, msg, now_wall_s)
+            except Exception:  # noqa: BLE001 - a plug-in must never stop the loop
+                self.errors += 1
+                log.exception("poller failed")
         self._drain_statustexts(now_wall_s)
         self._events(now_wall_s)
         for link in self.links:
@@ -210,7 +250,12 @@ class MavlinkEndpoint:
             self.last_gcs_heartbeat_s = now_s  # any other system's heartbeat
             return
         if t in self._handlers:
-            for out in self._handlers[t](msg, now_s) or []:
+            self.current_link = link
+            try:
+                outs = self._handlers[t](msg, now_s) or []
+            finally:
+                self.current_link = None
+            for out in outs:
                 self._send(link, out, now_s)
             return
         if not self._for_us(msg) and t not in ("TIMESYNC",):
@@ -342,13 +387,16 @@ class MavlinkEndpoint:
         if len(reached) < self._reached_count:
             self._reached_count = 0
         for i in range(self._reached_count, len(reached)):
-            self._broadcast(mav.MAVLink_mission_item_reached_message(i), now_s)
+            seq = i if self.missions is None else self.missions.item_seq(reached[i])
+            self._broadcast(mav.MAVLink_mission_item_reached_message(seq), now_s)
         self._reached_count = len(reached)
 
     def _send_due(self, link: Link, now_s: float) -> None:
         for msg_id in link.schedule.due(now_s):
             if msg_id == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
                 m = tm.gps_raw_int(self.ap, self.gps)
+            elif msg_id == mav.MAVLINK_MSG_ID_MISSION_CURRENT and self.missions is not None:
+                m = self.missions.mission_current()
             else:
                 m = tm.BUILDERS[msg_id](self.ap)
             self._send(link, m, now_s)
@@ -357,6 +405,167 @@ class MavlinkEndpoint:
             idx = link.param_queue.pop(0)
             self._send(link, self.params.value_message(self.params.list_names()[idx]), now_s)
             n += 1
+
+
+def _to_message(out: Outgoing):
+    """A pure handler's :class:`Outgoing` as a pymavlink message."""
+    return getattr(mav, f"MAVLink_{out.msg_name.lower()}_message")(**out.fields)
+
+
+class MissionService:
+    """:class:`MissionProtocol` wired to the autopilot: uploads become its mission and fence,
+    MISSION_CURRENT and MISSION_ITEM_REACHED carry item seqs of the stored list."""
+
+    MESSAGES = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",
+                "MISSION_SET_CURRENT")
+
+    def __init__(self, endpoint: MavlinkEndpoint):
+        self.ep = endpoint
+        self.ap = endpoint.ap
+        self.protocol = MissionProtocol(on_upload=self._on_upload)
+        self._partner_link: Link | None = None
+        endpoint.add_handler(self.MESSAGES, self.handle, capabilities=MISSION_CAPABILITIES)
+        endpoint.add_poller(self.poll)
+
+    # ---------------------------------------------------------------- wiring
+    def handle(self, msg, now_s: float):
+        if not self.ep._for_us(msg):
+            return []
+        self._partner_link = self.ep.current_link
+        outs = self.protocol.handle(msg.get_type(), msg.to_dict(), now_s, msg.get_srcSystem(),
+                                    msg.get_srcComponent())
+        if msg.get_type() == "MISSION_SET_CURRENT":
+            outs = [o if o.msg_name != "MISSION_CURRENT" else self._current_outgoing()
+                    for o in outs]
+        return [_to_message(o) for o in outs]
+
+    def poll(self, now_s: float):
+        return [(self._partner_link, _to_message(o)) for o in self.protocol.poll(now_s)]
+
+    def load_mission(self, mission) -> None:
+        """Store the encoding of the autopilot's own mission (e.g. ``--mission``), so that a
+        download returns it."""
+        origin = self.ap.estimator.origin
+        if origin is None:
+            raise ValueError("the mission needs the NED origin")
+        items, fence = race_to_items(mission, origin)
+        self.protocol.set_items(MISSION_TYPE, items)
+        self.protocol.set_items(FENCE_TYPE, fence)
+
+    # ---------------------------------------------------------------- validation
+    def _origin(self):
+        origin = self.ap.estimator.origin
+        if origin is None:
+            raise MissionRejected(mav.MAV_MISSION_ERROR, "no position origin yet")
+        return origin
+
+    def _home_alt_amsl(self, origin) -> float | None:
+        h = self.ap.home_ned_m
+        return None if h is None else float(origin[2]) - float(h[2])
+
+    def _on_upload(self, mission_type: int, items: tuple) -> int:
+        if mission_type == MISSION_TYPE:
+            if not items:
+                self.ap.set_mission(Mission(fence=self.ap.mission.fence))
+                return mav.MAV_MISSION_ACCEPTED
+            origin = self._origin()
+            # the fence comes from the stored FENCE list (decoded with the mission)
+            self.ap.set_mission(items_to_mission(items, self.protocol.items(FENCE_TYPE), origin,
+                                                 self._home_alt_amsl(origin)))
+        elif mission_type == FENCE_TYPE:
+            fence = None
+            if items:
+                origin = self._origin()
+                home = self.ap.home_ned_m
+                if home is None and self.ap.estimate is not None:
+                    home = self.ap.estimate.position_ned_m
+                fence = validate_fence_upload(items, origin, home)
+            self.ap.set_mission(dataclasses.replace(self.ap.mission, fence=fence))
+        return mav.MAV_MISSION_ACCEPTED  # RALLY: stored only
+
+    # ---------------------------------------------------------------- progress
+    def _nav_seqs(self) -> list[int]:
+        return [it.seq for it in self.protocol.items(MISSION_TYPE)
+                if it.command == mav.MAV_CMD_NAV_WAYPOINT]
+
+    def item_seq(self, index: int) -> int:
+        """The stored item seq of mission item (gate or waypoint) ``index``."""
+        nav = self._nav_seqs()
+        if not nav:
+            return int(index)
+        return nav[min(max(int(index), 0), len(nav) - 1)]
+
+    def _progress(self):
+        task = getattr(self.ap, "_task", None)
+        if task is not None and task is not self.ap.racers and hasattr(task, "progress"):
+            return task.progress()
+        return self.ap.racers.progress()
+
+    def _current_outgoing(self) -> Outgoing:
+        p = self.protocol
+        total = len(p.items(MISSION_TYPE))
+        if total == 0:
+            p.mission_state = None
+        else:
+            _, _, state, _ = tm.mission_progress(self.ap)
+            prog = self._progress()
+            started = bool(prog.items_reached) or state == mav.MISSION_STATE_ACTIVE
+            if state != mav.MISSION_STATE_NO_MISSION and (started or prog.finished):
+                p.current_seq = self.item_seq(prog.item_index)
+            p.mission_state = (mav.MISSION_STATE_NOT_STARTED
+                               if state == mav.MISSION_STATE_NO_MISSION else state)
+        return p.mission_current()
+
+    def mission_current(self):
+        return _to_message(self._current_outgoing())
+
+
+class OffboardService:
+    """Offboard setpoint messages -> :meth:`Autopilot.set_offboard_setpoint`. A refused
+    message is counted in :attr:`errors` and reported by STATUSTEXT at most once a second."""
+
+    MESSAGES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+                "SET_ATTITUDE_TARGET")
+    TEXT_PERIOD_S = 1.0
+
+    def __init__(self, endpoint: MavlinkEndpoint):
+        self.ep = endpoint
+        self.ap = endpoint.ap
+        self.errors = 0
+        self.accepted = 0
+        self._last_text_s: float | None = None
+        endpoint.add_handler(self.MESSAGES, self.handle, capabilities=OFFBOARD_CAPABILITIES)
+
+    def handle(self, msg, now_s: float):
+        if not self.ep._for_us(msg):
+            return []
+        t, f = msg.get_type(), msg.to_dict()
+        try:
+            if t == "SET_POSITION_TARGET_LOCAL_NED":
+                est = self.ap.estimate
+                yaw = 0.0 if est is None else float(quat_to_euler(est.quat_wxyz)[2])
+                pos = None if est is None else est.position_ned_m
+                sp = setpoint_from_position_target_local(f, yaw, pos)
+            elif t == "SET_POSITION_TARGET_GLOBAL_INT":
+                origin = self.ap.estimator.origin
+                if origin is None:
+                    raise OffboardError("no position origin yet")
+                h = self.ap.home_ned_m
+                home_alt = None if h is None else float(origin[2]) - float(h[2])
+                sp = setpoint_from_position_target_global(f, origin, home_alt)
+            else:
+                sp = setpoint_from_attitude_target(f)
+        except OffboardError as e:
+            self.errors += 1
+            if self._last_text_s is None or now_s - self._last_text_s >= self.TEXT_PERIOD_S:
+                self._last_text_s = now_s
+                return tm.statustexts(f"Offboard setpoint refused: {e}",
+                                      mav.MAV_SEVERITY_WARNING, 0)[:1]
+            return []
+        self.accepted += 1
+        self.ap.set_offboard_setpoint(sp)
+        return []
 
 
 def _bind(port: int) -> socket.socket:
