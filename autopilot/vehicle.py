@@ -230,9 +230,15 @@ class Autopilot:
         wind the thrust down against the ground)."""
         landing = self._task_mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL) and \
             self.commander.armed
+        if not landing:
+            self._touchdown_since = None
+            self._touchdown = False
+            return
+        if self._touchdown:
+            return  # latched until the landing ends: cutting the thrust settles the feet
         low = -float(est.position_ned_m[2]) - self._home_alt() < TOUCHDOWN_ALT_M
         still = abs(float(est.velocity_ned_mps[2])) < 0.15
-        if not (landing and low and still):
+        if not (low and still):
             self._touchdown_since = None
             self._touchdown = False
             return
