@@ -16,6 +16,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavsdk_helpers import connect, run, until
 from conftest import REPO, sitl_process
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
@@ -48,30 +49,7 @@ def vehicle(tmp_path_factory):
                 proc.wait()
 
 
-def _run(coro, timeout_s: float = 90.0):
-    return asyncio.run(asyncio.wait_for(coro, timeout_s))
-
-
-async def _connect(port: int):
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    m = Mavsdk(cfg)
-    await m.__aenter__()
-    await m.add_any_connection(f"udpin://127.0.0.1:{port}")
-    system = await m.first_autopilot(10.0)
-    assert system is not None, "MAVSDK did not discover the autopilot"
-    return m, system
-
-
-async def _until(fn, timeout_s: float, what: str, period_s: float = 0.2):
-    t0 = time.monotonic()
-    while True:
-        v = await fn()
-        if v:
-            return v
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(period_s)
+_run, _connect, _until = run, connect, until
 
 
 def test_mavsdk_health_and_params(vehicle):

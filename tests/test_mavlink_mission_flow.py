@@ -18,6 +18,7 @@ import time
 
 import pytest
 
+from mavsdk_helpers import connect, run, until
 from conftest import REPO, sitl_process
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
@@ -92,30 +93,7 @@ def vehicle():
                 proc.wait()
 
 
-def _run(coro, timeout_s: float = 90.0):
-    return asyncio.run(asyncio.wait_for(coro, timeout_s))
-
-
-async def _connect(port: int):
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    m = Mavsdk(cfg)
-    await m.__aenter__()
-    await m.add_any_connection(f"udpin://127.0.0.1:{port}")
-    system = await m.first_autopilot(10.0)
-    assert system is not None, "MAVSDK did not discover the autopilot"
-    return m, system
-
-
-async def _until(fn, timeout_s: float, what: str, period_s: float = 0.2):
-    t0 = time.monotonic()
-    while True:
-        v = await fn()
-        if v:
-            return v
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(period_s)
+_run, _connect, _until = run, connect, until
 
 
 def _race_items():
@@ -244,6 +222,8 @@ def test_offboard_velocity(vehicle):
                 await _until(tel.in_air, 20.0, "in air")
             await asyncio.sleep(1.0)
             await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+            # MAVSDK resends the setpoint at 20 Hz; OFFBOARD needs >= 2 Hz of stream first.
+            await asyncio.sleep(0.8)
             await off.start()
             assert await off.is_active()
             await off.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))
