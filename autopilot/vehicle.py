@@ -60,6 +60,7 @@ class Autopilot:
         self.offboard_time_us: int | None = None
         self._offboard_times: list[int] = []
         self.gcs_link_age_s: float | None = None
+        self._offboard_wall: tuple[float, float] | None = None
         self.battery = None
         self.last_truth = None
         self.camera_frames: dict = {}
@@ -143,6 +144,11 @@ class Autopilot:
 
     def note_gcs_link_age(self, age_s: float | None) -> None:
         self.gcs_link_age_s = age_s
+
+    def note_offboard_stream(self, age_s: float, rate_hz: float) -> None:
+        """The offboard stream's age and rate as the MAVLink endpoint measures them on the
+        wall clock. Without it (setpoints given in process) they are taken in sim time."""
+        self._offboard_wall = (age_s, rate_hz)
 
     def _now(self) -> int:
         return self._last_us or 0
@@ -253,6 +259,8 @@ class Autopilot:
             done = self._task_done()
         off_age = None if self.offboard_time_us is None else (now - self.offboard_time_us) / 1e6
         rate = len(self._offboard_times)
+        if self._offboard_wall is not None:
+            off_age, rate = self._offboard_wall
         sp = self.offboard
         needs_pos = sp is not None and sp.trajectory is not None
         return CommanderInputs(

@@ -181,8 +181,16 @@ def test_fuzz_keeps_autopilot_alive_and_answering_ping(vehicle):
             sock.sendto(g, vehicle_addr)
         time.sleep(0.5)
         assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-        sock.sendto(enc.ping_encode(123456, 77, 0, 0).pack(enc), vehicle_addr)
-        pong, _ = _recv_until(sock, parser, lambda m: m.get_type() == "PING" and m.seq == 77)
+        # UDP may drop a datagram, so ask up to three times, as a ground station would.
+        for attempt in range(3):
+            sock.sendto(enc.ping_encode(123456, 77, 0, 0).pack(enc), vehicle_addr)
+            try:
+                pong, _ = _recv_until(sock, parser,
+                                      lambda m: m.get_type() == "PING" and m.seq == 77, 3.0)
+                break
+            except AssertionError:
+                assert attempt < 2, "no PING reply after the fuzzing"
         assert pong.time_usec == 123456 and pong.target_system == 200
+        assert proc.poll() is None
     finally:
         sock.close()

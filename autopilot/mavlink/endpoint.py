@@ -33,7 +33,8 @@ from autopilot.mavlink.commands import CommandHandler
 from autopilot.mavlink.missions import FENCE as FENCE_TYPE
 from autopilot.mavlink.missions import MISSION as MISSION_TYPE
 from autopilot.mavlink.missions import MissionProtocol, MissionRejected, Outgoing
-from autopilot.mavlink.offboard import (OffboardError, setpoint_from_attitude_target,
+from autopilot.mavlink.offboard import (OffboardError, OffboardStream,
+                                        setpoint_from_attitude_target,
                                         setpoint_from_position_target_global,
                                         setpoint_from_position_target_local)
 from autopilot.mavlink.params_proto import LIST_BURST, ParamProtocol
@@ -535,7 +536,16 @@ class OffboardService:
         self.errors = 0
         self.accepted = 0
         self._last_text_s: float | None = None
+        # The stream's rate and age are wall-clock: the ground station sends on its own clock,
+        # so a fast simulation must neither refuse OFFBOARD nor fire COM_OF_LOSS_T early.
+        self.stream = OffboardStream()
         endpoint.add_handler(self.MESSAGES, self.handle, capabilities=OFFBOARD_CAPABILITIES)
+        endpoint.add_poller(self.poll)
+
+    def poll(self, now_s: float):
+        if self.stream.last_setpoint is not None:
+            self.ap.note_offboard_stream(self.stream.age_s(now_s), self.stream.rate_hz(now_s))
+        return []
 
     def handle(self, msg, now_s: float):
         if not self.ep._for_us(msg):
@@ -564,7 +574,9 @@ class OffboardService:
                                       mav.MAV_SEVERITY_WARNING, 0)[:1]
             return []
         self.accepted += 1
+        self.stream.record(now_s, sp)
         self.ap.set_offboard_setpoint(sp)
+        self.ap.note_offboard_stream(0.0, self.stream.rate_hz(now_s))
         return []
 
 
