@@ -17,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavsdk_helpers import connect, run, until
-from conftest import REPO, sitl_process
+from conftest import REPO, sitl_process, stop_process
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 
@@ -41,12 +41,7 @@ def vehicle(tmp_path_factory):
         try:
             yield proc, api, gcs, params_file
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc)
 
 
 _run, _connect, _until = run, connect, until

@@ -19,7 +19,7 @@ import time
 import pytest
 
 from mavsdk_helpers import connect, run, until
-from conftest import REPO, sitl_process
+from conftest import REPO, sitl_process, stop_process
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 
@@ -85,12 +85,7 @@ def vehicle():
             yield proc, api, referee
         finally:
             referee.close()
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc)
 
 
 _run, _connect, _until = run, connect, until
