@@ -26,7 +26,7 @@ class _EstimatorErrors:
     """Accumulates estimate-vs-truth errors while the race clock runs."""
 
     def __init__(self):
-        self.sq_h = self.sq_v = self.sq_att = 0.0
+        self.sq_h = self.sq_z = self.sq_v = self.sq_att = 0.0
         self.n = 0
 
     def __call__(self, runner) -> None:
@@ -40,17 +40,20 @@ class _EstimatorErrors:
         # Attitude error angle: 2 * acos(|<q_est, q_true>|).
         dot = min(1.0, abs(float(np.dot(est.quat_wxyz, st.quat_wxyz))))
         self.sq_h += float(d[0] ** 2 + d[1] ** 2)
+        self.sq_z += float(d[2] ** 2)
         self.sq_v += float(dv @ dv)
         self.sq_att += (2.0 * math.degrees(math.acos(dot))) ** 2
         self.n += 1
 
     def summary(self) -> dict:
         n = max(self.n, 1)
-        return {"pos_h_rmse_m": math.sqrt(self.sq_h / n), "vel_rmse_mps": math.sqrt(self.sq_v / n),
+        return {"pos_h_rmse_m": math.sqrt(self.sq_h / n), "pos_v_rmse_m": math.sqrt(self.sq_z / n),
+                "vel_rmse_mps": math.sqrt(self.sq_v / n),
                 "att_rmse_deg": math.sqrt(self.sq_att / n), "samples": self.n}
 
 
-def run_one(course_name: str, seed: int, airframe_name: str, nav: int) -> dict:
+def run_one(course_name: str, seed: int, airframe_name: str, nav: int,
+            overrides: dict[str, float] | None = None) -> dict:
     from autopilot.control.airframes import airframe_params
     from autopilot.params import ParamStore
     from autopilot.runner import fly_race
@@ -58,6 +61,8 @@ def run_one(course_name: str, seed: int, airframe_name: str, nav: int) -> dict:
     from sitl.airframe import load_airframe
     params = ParamStore(airframe_params(airframe_name))
     params.set("NAV_RACER", nav)
+    for name, value in (overrides or {}).items():
+        params.set(name, value)
     errors = _EstimatorErrors()
     out = fly_race(load_course(course_name), load_airframe(airframe_name), seed=seed,
                    params=params, runner_hook=errors)
@@ -87,6 +92,7 @@ def summarize(rows: list[dict]) -> list[dict]:
             "lap_best_s": min(laps) if laps else None,
             "race_mean_s": statistics.mean(r["race_time_s"] for r in done) if done else None,
             "pos_h_rmse_m": statistics.mean(r["estimator"]["pos_h_rmse_m"] for r in rs),
+            "pos_v_rmse_m": statistics.mean(r["estimator"]["pos_v_rmse_m"] for r in rs),
             "vel_rmse_mps": statistics.mean(r["estimator"]["vel_rmse_mps"] for r in rs),
             "att_rmse_deg": statistics.mean(r["estimator"]["att_rmse_deg"] for r in rs),
         })
@@ -96,13 +102,13 @@ def summarize(rows: list[dict]) -> list[dict]:
 def markdown_table(summary: list[dict]) -> str:
     f = lambda v, fmt: "-" if v is None else format(v, fmt)  # noqa: E731
     lines = ["| course | completed | collisions | gates missed | landed | mean lap (s) | "
-             "best lap (s) | est. pos RMSE (m) | vel RMSE (m/s) | att RMSE (deg) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "best lap (s) | est. pos RMSE (m) | height RMSE (m) | vel RMSE (m/s) | att RMSE (deg) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summary:
         lines.append(f"| {s['course']} | {s['completed']}/{s['runs']} | {s['collisions']} | "
                      f"{s['gates_missed']} | {s['landed']}/{s['runs']} | "
                      f"{f(s['lap_mean_s'], '.2f')} | {f(s['lap_best_s'], '.2f')} | "
-                     f"{s['pos_h_rmse_m']:.2f} | {s['vel_rmse_mps']:.3f} | "
+                     f"{s['pos_h_rmse_m']:.2f} | {s['pos_v_rmse_m']:.2f} | {s['vel_rmse_mps']:.3f} | "
                      f"{s['att_rmse_deg']:.2f} |")
     return "\n".join(lines)
 
@@ -114,13 +120,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--airframe", default="racer5")
     ap.add_argument("--nav", type=int, default=0, help="NAV_RACER value (0 waypoint racer)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="parameter override for every run (repeatable)")
     ap.add_argument("--json", default=None, help="write every run and the summary here")
     ap.add_argument("--markdown", action="store_true", help="print the summary as markdown")
     args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            overrides[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            ap.error(f"--param {item!r}: expected NAME=VALUE with a number")
     jobs = [(c, s) for c in args.courses for s in range(args.seeds)]
     rows = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futs = {pool.submit(run_one, c, s, args.airframe, args.nav): (c, s) for c, s in jobs}
+        futs = {pool.submit(run_one, c, s, args.airframe, args.nav, overrides): (c, s) for c, s in jobs}
         for i, fut in enumerate(as_completed(futs), 1):
             row = fut.result()
             rows.append(row)
@@ -136,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown_table(summary))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"airframe": args.airframe, "navigator": args.nav, "summary": summary,
+            json.dump({"airframe": args.airframe, "navigator": args.nav, "params": overrides,
+                       "summary": summary,
                        "runs": rows}, f, indent=1)
     return 0
 

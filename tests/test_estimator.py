@@ -729,3 +729,27 @@ def test_update_imu_cost(flight, nominal):
           f"estimator {best_all * 1e6:.1f} us/cycle")
     assert best * 1e6 <= 40.0
     assert best_all * 1e6 <= 40.0
+
+
+def test_height_reference_barometer_ignores_a_gps_height_offset(flight):
+    """EKF2_HGT_REF 0 (barometer, the default): the height is barometric relative to the
+    ground at start, so a constant 1.5 m error in GPS altitude leaves it where it was; with
+    EKF2_HGT_REF 1 (GPS) the filter follows the GPS height."""
+    off = np.array([0.0, 0.0, -1.5])  # GPS reads 1.5 m high
+    race = flight.t_us >= flight.race_us
+    errs = {}
+    for ref in (0, 1):
+        r = replay(flight, params={"EKF2_HGT_REF": ref}, gps_offset=lambda t: off)
+        errs[ref] = rmse(r.pos[race, 2] - flight.pos[race, 2])
+        assert r.est.resets == 0
+    print(f"\nheight RMSE with a 1.5 m GPS altitude error: baro reference {errs[0]:.3f} m, "
+          f"GPS reference {errs[1]:.3f} m")
+    assert errs[0] <= 0.15
+    assert errs[1] >= 1.0
+
+
+def test_height_reference_barometer_starts_at_the_origin_height(flight, nominal):
+    """On the ground before take-off the barometric height is the origin's (0 m) to within
+    the barometer's noise, whatever the GPS altitude error of that seed."""
+    ground = (flight.t_us > 2_000_000) & (flight.t_us < flight.takeoff_us)
+    assert np.abs(nominal.pos[ground, 2] - flight.pos[ground, 2]).max() <= 0.15

@@ -587,10 +587,12 @@ class ErrorStateEkf:
 
     def fuse_gps(self, time_valid_us: int, position_ned_m: np.ndarray,
                  velocity_ned_mps: np.ndarray, pos_std_h_m: float, pos_std_v_m: float,
-                 vel_std_mps: float, pos_gate_sd: float, vel_gate_sd: float) -> GpsFusion:
+                 vel_std_mps: float, pos_gate_sd: float, vel_gate_sd: float,
+                 fuse_height: bool = True) -> GpsFusion:
         """GPS position and velocity valid at ``time_valid_us``. Horizontal position, vertical
         position and velocity are gated separately (EKF2); the accepted groups are fused as
-        one filterpy update (all six axes in the usual case)."""
+        one filterpy update (all six axes in the usual case). With ``fuse_height`` False (the
+        barometer is the height reference) the vertical position is tested but not fused."""
         p_t, v_t, in_range = self._state_at(time_valid_us)
         # y = z - h(x) = (p, v)_GPS - (p, v)(t_v)
         pn, pe, pd = _floats(position_ned_m)
@@ -608,6 +610,8 @@ class ErrorStateEkf:
         ok = (r_h <= 1.0, r_v <= 1.0, r_vel <= 1.0)
         result = GpsFusion(Fusion(y[0:2], s[0:2], r_h, ok[0]), Fusion(y[2:3], s[2:3], r_v, ok[1]),
                            Fusion(y[3:6], s[3:6], r_vel, ok[2]), in_range)
+        if not fuse_height:
+            ok = (ok[0], False, ok[2])
         if all(ok):
             self._fuse(y, _H_GPS, r_diag)
         elif any(ok):

@@ -105,6 +105,12 @@ EKF2_BARO_NOISE = declare(
 EKF2_BARO_GATE = declare(
     "EKF2_BARO_GATE", 5.0, unit="SD", min=1.0, max=20.0,
     description="Gate size for barometric height fusion, in innovation standard deviations")
+EKF2_HGT_REF = declare(
+    "EKF2_HGT_REF", 0, min=0, max=1, is_int=True,
+    description="Height reference, as PX4: 0 barometer (the height is barometric, relative "
+                "to the ground where the filter started, taken as the origin's altitude; GPS "
+                "height is only monitored), 1 GPS (GPS height is fused and the barometer "
+                "offset follows it)")
 EKF2_MAG_NOISE = declare(
     "EKF2_MAG_NOISE", 0.05, unit="gauss", min=0.001, max=1.0,
     description="Magnetometer measurement noise per axis")
@@ -154,6 +160,8 @@ CONV_POS_STD_M = 1.5
 CONV_VEL_STD_MPS = 0.5
 
 _GROUPS = ("gps_hpos", "gps_vpos", "gps_vel", "baro", "mag")
+HGT_REF_BARO, HGT_REF_GPS = 0, 1  # EKF2_HGT_REF values
+BOOT_HEIGHT_STD_M = 0.05  # barometric reference: how well "on the ground at start" is known
 
 
 class Estimator:
@@ -186,6 +194,7 @@ class Estimator:
             EKF2_GPS_P_NOISE, EKF2_GPS_V_NOISE, EKF2_GPS_P_GATE, EKF2_GPS_V_GATE,
             EKF2_BARO_NOISE, EKF2_BARO_GATE, EKF2_MAG_NOISE, EKF2_MAG_GATE, EKF2_MAG_DECL,
             EKF2_REQ_EPH, EKF2_REQ_EPV, EKF2_REQ_NSATS, EKF2_NOAID_NOISE)}
+        self._gps_height = int(p[EKF2_HGT_REF]) == HGT_REF_GPS
 
     # ------------------------------------------------------------------ life cycle
     def reset(self) -> None:
@@ -200,6 +209,7 @@ class Estimator:
         self._last_imu_us: int | None = None
         self._gps_started = False
         self._baro_needs_init = True
+        self._baro_ref_set = False  # barometric reference: the boot height has been taken
         self._last_baro_height: float | None = None
         self._last_good_gps_us: int | None = None
         self._last_mag_fuse_us: int | None = None
@@ -327,13 +337,16 @@ class Estimator:
             self._start_gps(now, t_v, pos, vel, std_h, std_v, std_vel)
             return
         res = ekf.fuse_gps(t_v, pos, vel, std_h, std_v, std_vel, p[EKF2_GPS_P_GATE],
-                           p[EKF2_GPS_V_GATE])
+                           p[EKF2_GPS_V_GATE], fuse_height=self._gps_height)
         if not res.in_history:
             log.debug("GPS older than the state history (t_v=%d us, now %d us)", t_v, now)
         rejected = False
-        for group, f, axes in (("gps_hpos", res.horizontal, "NE"), ("gps_vpos", res.vertical,
-                                                                    "D"),
-                               ("gps_vel", res.velocity, "NED")):
+        groups = [("gps_hpos", res.horizontal, "NE"), ("gps_vel", res.velocity, "NED")]
+        if self._gps_height:
+            groups.insert(1, ("gps_vpos", res.vertical, "D"))
+        else:  # monitored only: the test ratio is reported, nothing is fused or rejected
+            self._ratios["gps_vpos"] = res.vertical.test_ratio
+        for group, f, axes in groups:
             gate = p[EKF2_GPS_V_GATE] if group == "gps_vel" else p[EKF2_GPS_P_GATE]
             rejected |= not self._account(group, f, now, axes, gate)
         if rejected:
@@ -346,13 +359,14 @@ class Estimator:
         ekf = self._ekf
         p_t, v_t, _ok = ekf.state_at(t_v)
         ekf.reset_position(pos - p_t, [0, 1], std_h ** 2)
-        ekf.reset_position(pos - p_t, [2], std_v ** 2)
+        if self._gps_height:
+            ekf.reset_position(pos - p_t, [2], std_v ** 2)
         ekf.reset_velocity(vel - v_t, std_vel ** 2)
         self._gps_started = True
         self._fake_hold_ne = None
         for g in ("gps_hpos", "gps_vpos", "gps_vel"):
             self._last_fused_us[g] = now
-        if self._last_baro_height is not None:
+        if self._gps_height and self._last_baro_height is not None:
             self._init_baro(self._last_baro_height)
         log.info("GPS fusion started at t=%.3f s: position %s m", now / 1e6, np.round(pos, 2))
 
@@ -360,6 +374,8 @@ class Estimator:
         """EKF2: a GPS group rejected for RESET_TIMEOUT_US is reset to the measurement."""
         ekf = self._ekf
         lf = self._last_fused_us
+        if not self._gps_height:
+            lf["gps_vpos"] = now  # not fused: never reset the height to GPS
         if (now - lf["gps_hpos"] <= RESET_TIMEOUT_US and now - lf["gps_vpos"] <= RESET_TIMEOUT_US
                 and now - lf["gps_vel"] <= RESET_TIMEOUT_US):
             return
@@ -386,12 +402,22 @@ class Estimator:
         return None if self._origin is None else self._origin[2]
 
     def _init_baro(self, baro_alt_amsl_m: float) -> None:
-        """Offset so that the barometer agrees with the current height above the origin."""
+        """Offset so that the barometer agrees with the current height above the origin.
+
+        Barometric height reference, first time after alignment (on the ground): that height
+        is the origin's, 0, known to BOOT_HEIGHT_STD_M; heights are then barometric relative
+        to the ground at start, as PX4's local frame, and the offset's uncertainty is the
+        barometer's own noise."""
         ekf = self._ekf
         ref = self._baro_ref_alt()
         if ekf is None or ref is None:
             return
-        ekf.reset_baro_offset(baro_alt_amsl_m - ref + float(ekf.p[2]), INIT_BARO_B_STD_M ** 2)
+        var = INIT_BARO_B_STD_M ** 2
+        if not self._gps_height and not self._baro_ref_set:
+            ekf.reset_position([0.0, 0.0, -float(ekf.p[2])], [2], BOOT_HEIGHT_STD_M ** 2)
+            var = self._p[EKF2_BARO_NOISE] ** 2
+            self._baro_ref_set = True
+        ekf.reset_baro_offset(baro_alt_amsl_m - ref + float(ekf.p[2]), var)
         self._baro_needs_init = False
         self._last_fused_us["baro"] = self._last_imu_us
 
