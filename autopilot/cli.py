@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from autopilot.camlink import CameraLink, CameraLinkError
 from autopilot.control.airframes import AirframeParamsError, airframe_params
 from autopilot.mission import race_mission_from_course
 from autopilot.params import ParamError, ParamStore
@@ -61,6 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-local-ports", default="14580,18570",
                    help="our own UDP ports for the two links, 0 = any (default: %(default)s)")
     p.add_argument("--no-gcs", action="store_true", help="no MAVLink endpoint")
+    p.add_argument("--camera-port", type=int, default=None,
+                   help="the SITL's camera stream (default: the simulator port + 40)")
+    p.add_argument("--no-camera", action="store_true",
+                   help="do not connect to the camera stream (navigators that look fly blind)")
     p.add_argument("--params-file", type=Path, default=None,
                    help="persist parameters set over MAVLink here (loaded at start)")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -99,9 +104,19 @@ def main(argv: list[str] | None = None) -> int:
         autopilot.set_origin(course.origin.lat_deg, course.origin.lon_deg, course.origin.alt_m)
         autopilot.set_mission(race_mission_from_course(course))
     sequencer = RaceSequencer(autopilot) if args.auto_race else None
+    camera = None
+    if not args.no_camera:  # first: the SITL accepts it only while no flyer is connected
+        cam_port = args.camera_port if args.camera_port is not None else port + 40
+        try:
+            camera = CameraLink(host, cam_port, args.connect_timeout)
+        except CameraLinkError as e:
+            return _fail(f"{e} (--no-camera to fly without it)", 1)
+        autopilot.camera_models.update(camera.models)
     try:
         link = _connect(host, port, args.connect_timeout)
     except SimLinkError as e:
+        if camera is not None:
+            camera.close()
         return _fail(str(e), 1)
     endpoint = None
     if not args.no_gcs:
@@ -134,7 +149,12 @@ def main(argv: list[str] | None = None) -> int:
             cycle = link.next_cycle()
             if cycle is None:
                 break
+            if camera is not None:
+                for frame in camera.frames_for(cycle.time_us):
+                    autopilot.camera_frames[frame.kind] = frame
             out = autopilot.step(cycle)
+            if camera is not None:  # before the actuators: see autopilot/camlink.py
+                camera.request(autopilot.camera_kinds())
             link.send_actuators(cycle.time_us, out.motors, out.armed)
             if endpoint is not None:
                 endpoint.note_gps(cycle.gps)
@@ -150,8 +170,12 @@ def main(argv: list[str] | None = None) -> int:
                         code = 0 if sequencer.phase.name == "DONE" else 1
                         break
                     sequencer = None
+    except CameraLinkError as e:
+        code = _fail(str(e), 1)
     finally:
         link.close()
+        if camera is not None:
+            camera.close()
         if endpoint is not None:
             endpoint.close()
         autopilot.close()

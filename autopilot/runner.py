@@ -54,7 +54,16 @@ class InProcessRunner:
         return self.sim.time_us / 1e6
 
     def step(self) -> SensorCycle | None:
-        """One lockstep exchange: sensors to the autopilot, its motors to the simulator."""
+        """One lockstep exchange: sensors to the autopilot, its motors to the simulator.
+        Camera frames that are due are rendered first (as the SITL writes them before the
+        HIL_SENSOR of the same time), but only the streams the navigator looks at."""
+        out = self.out
+        if out.rgb_due or out.depth_due:
+            for kind in self.autopilot.camera_kinds():
+                if (out.rgb_due if kind == "rgb" else out.depth_due):
+                    self.autopilot.camera_frames[kind] = self.sim.render(kind)
+                    if kind not in self.autopilot.camera_models:
+                        self.autopilot.camera_models[kind] = self.sim.camera_model(kind)
         cycles = self.decoder.feed(self.encoder.encode(self.out))
         motors = [0.0, 0.0, 0.0, 0.0]
         cycle = None

@@ -63,7 +63,8 @@ class Autopilot:
         self._offboard_wall: tuple[float, float] | None = None
         self.battery = None
         self.last_truth = None
-        self.camera_frames: dict = {}
+        self.camera_frames: dict = {}  # kind -> latest sitl.camera.CameraFrame
+        self.camera_models: dict = {}  # kind -> sitl.camera.CameraModel of that stream
         self._task = None
         self._task_mode: FlightMode | None = None
         self._mode_entered_us = 0
@@ -278,7 +279,11 @@ class Autopilot:
     def _ctx(self) -> NavContext:
         home = self.home_ned_m if self.home_ned_m is not None else np.zeros(3)
         return NavContext(self.mission, home, self.params, self.camera_frames or None,
-                          self.mission.fence)
+                          self.mission.fence, self.camera_models or None)
+
+    def camera_kinds(self) -> tuple[str, ...]:
+        """The camera streams the navigator flying now looks at (none outside a race)."""
+        return self.racers.camera_kinds(self.params) if self._task is self.racers else ()
 
     def _enter_mode(self, now: int, est: VehicleEstimate, mode: FlightMode) -> None:
         if self.flight_log is not None and mode is not self._task_mode:

@@ -14,8 +14,11 @@ HIL_ACTUATOR_CONTROLS, so the loop runs as fast as both sides allow (``speed = 0
 connected, sim time stands still; a flyer may disconnect and reconnect at any time.
 
 Camera frames stamped ``t`` are written before the HIL_SENSOR stamped ``t``. A camera reader
-first receives one JSON line describing the streams (kinds, rates, sizes); only while a reader
-is connected are frames rendered.
+first receives one JSON line describing the streams (kinds, rates, sizes, field of view and
+mount); only while a reader is connected are frames rendered, and only those of the streams
+it asked for (a JSON line ``{"streams": ["rgb"]}`` from the reader; both until it asks). A
+request is read after each actuator message, so one sent before the flyer's answer takes
+effect from the next frame on, the same in every run.
 """
 from __future__ import annotations
 
@@ -72,6 +75,8 @@ class SitlServer:
             self.sel.register(s, selectors.EVENT_READ)
         self.flyer: socket.socket | None = None
         self.camera: socket.socket | None = None
+        self.camera_streams: frozenset[str] = frozenset(("rgb", "depth"))
+        self._camera_buf = b""
         self.listeners: list[socket.socket] = []
         self.stop_requested = False
         self.exchanges = 0
@@ -101,18 +106,27 @@ class SitlServer:
             self.parser.buf.clear()
             self.reconnects += 1
             log.info("flyer connected")
+            if self.camera is not None:  # a reader that chose its streams before the flyer
+                self._read_camera_requests()
             self._send_sensor(self._pending_out or self.sim.first_output())
         elif lsock is self.cam_sock:
             if self.camera is not None:
                 self.camera.close()
             conn.setblocking(True)
             self.camera = conn
-            hello = {"streams": [
-                {"kind": "rgb", "rate_hz": self.sim.config.rgb_hz, "width_px": 320,
-                 "height_px": 240, "encoding": "bgr8"},
-                {"kind": "depth", "rate_hz": self.sim.config.depth_hz, "width_px": 256,
-                 "height_px": 144, "encoding": "float32_m"}]}
-            self._safe_send(conn, (json.dumps(hello) + "\n").encode())
+            self.camera_streams = frozenset(("rgb", "depth"))
+            self._camera_buf = b""
+            streams = []
+            for kind, hz, enc in (("rgb", self.sim.config.rgb_hz, "bgr8"),
+                                  ("depth", self.sim.config.depth_hz, "float32_m")):
+                m = self.sim.camera_model(kind)
+                streams.append({"kind": kind, "rate_hz": hz, "width_px": m.width_px,
+                                "height_px": m.height_px, "encoding": enc,
+                                "hfov_deg": m.hfov_deg,
+                                "mount_pos_frd_m": list(m.mount_pos_frd_m),
+                                "mount_pitch_deg": m.mount_pitch_deg,
+                                "max_range_m": m.max_range_m})
+            self._safe_send(conn, (json.dumps({"streams": streams}) + "\n").encode())
         else:
             conn.setblocking(False)
             self.listeners.append(conn)
@@ -153,13 +167,41 @@ class SitlServer:
             self._accept(key.fileobj)
 
     # ------------------------------------------------------------------ lockstep
+    def _read_camera_requests(self) -> None:
+        """The camera reader may choose its streams with a JSON line ``{"streams": [...]}``
+        (any subset of ``rgb``, ``depth``; all until it does). Read after each actuator
+        message, so a request sent before the flyer's answer applies from the next frame on
+        (the same frame in every run)."""
+        try:
+            data = self.camera.recv(4096, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self.camera.close()
+            self.camera = None
+            return
+        self._camera_buf += data
+        while b"\n" in self._camera_buf:
+            line, self._camera_buf = self._camera_buf.split(b"\n", 1)
+            try:
+                req = json.loads(line)
+                kinds = frozenset(req["streams"])
+                if not kinds <= {"rgb", "depth"}:
+                    raise ValueError(f"unknown stream in {sorted(kinds)}")
+            except (ValueError, KeyError, TypeError) as e:
+                log.warning("camera reader: bad stream request %r: %s", line[:80], e)
+                continue
+            self.camera_streams = kinds
+
     def _send_sensor(self, out) -> None:
         self._pending_out = out
         if self.camera is not None:
             frames = []
-            if out.rgb_due:
+            if out.rgb_due and "rgb" in self.camera_streams:
                 frames.append(self.sim.render("rgb"))
-            if out.depth_due:
+            if out.depth_due and "depth" in self.camera_streams:
                 frames.append(self.sim.render("depth"))
             if frames:
                 from sitl.camera import encode_frame
@@ -201,6 +243,8 @@ class SitlServer:
             cmd = self._await_actuators()
             if cmd is None:
                 continue
+            if self.camera is not None:
+                self._read_camera_requests()
             out = self.sim.advance(cmd)
             self.exchanges += 1
             self._report_bad_input()

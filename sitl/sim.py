@@ -60,6 +60,19 @@ class StepOutput:
     depth_due: bool
 
 
+def periodic_due(now_us: int, next_us: list, i: int, period_us: int) -> bool:
+    """Whether output ``i`` (state, rgb, depth) is due at ``now_us``; advances ``next_us[i]``.
+    The rule every output time of the lockstep goes through, from time 0 on; a camera reader
+    that applies it to each HIL_SENSOR knows which frames precede it
+    (:mod:`autopilot.camlink`)."""
+    if now_us < next_us[i]:
+        return False
+    next_us[i] += period_us
+    if next_us[i] <= now_us:
+        next_us[i] = now_us + period_us
+    return True
+
+
 class Simulation:
     def __init__(self, course: Course, airframe: Airframe, config: SimConfig | None = None):
         cfg = config or SimConfig()
@@ -140,11 +153,7 @@ class Simulation:
         nxt, periods = self._next, self._periods
         due = [False, False, False]  # state, rgb, depth
         for i in (0, 1, 2):
-            if now >= nxt[i]:
-                due[i] = True
-                nxt[i] += periods[i]
-                if nxt[i] <= now:
-                    nxt[i] = now + periods[i]
+            due[i] = periodic_due(now, nxt, i, periods[i])
         return StepOutput(now, self.state, self.sensors.sample(self.state), events, *due)
 
     # -------------------------------------------------------------- cameras
@@ -160,6 +169,11 @@ class Simulation:
                 self._depth = camera.DepthRenderer(self.world, self._camera_model("depth"))
             img = self._depth.render(self.state.position_ned_m, self.state.quat_wxyz)
         return camera.CameraFrame(self.time_us, kind, img.shape[1], img.shape[0], img)
+
+    def camera_model(self, kind: str):
+        """The ``rgb`` or ``depth`` camera's :class:`sitl.camera.CameraModel` (the airframe's
+        mount)."""
+        return self._camera_model(kind)
 
     def _camera_model(self, kind: str):
         from sitl import camera

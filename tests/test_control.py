@@ -435,10 +435,20 @@ def test_setpoint_combinations_give_sane_outputs():
     assert pc.thrust_ned[2] == pytest.approx(-h, rel=1e-9)
     pos_update(pc, acc=(0.0, 0.0, -3.0))
     assert pc.collective == pytest.approx(h * (1 + 3.0 / G), rel=1e-9)
-    # position + velocity + acceleration feed-forward all add up
+    # position + velocity + acceleration feed-forward all add up; the D term acts on the
+    # velocity error's rate, a_ff - a, so with the vehicle not yet accelerating it adds
+    # kd a_ff on top of the feed-forward itself
     pc = pos_update(make_pos(h), pos=(0.0, 0.0, -5.0), vel=(1.0, 0.0, 0.0),
                     acc=(1.0, 0.0, 0.0))
     pc0 = pos_update(make_pos(h), pos=(0.0, 0.0, -5.0), vel=(1.0, 0.0, 0.0))
+    kd = pc.vel_d[0]
+    assert kd > 0.0
+    assert pc.acc_sp[0] == pytest.approx(pc0.acc_sp[0] + 1.0 * (1.0 + kd))
+    # ... and once the vehicle accelerates as fed forward, the D term is silent
+    pc.set_state(pc.pos, pc.vel, (1.0, 0.0, 0.0), pc.yaw)
+    pc.update(0.0, integrate=False)
+    pc0.set_state(pc0.pos, pc0.vel, (0.0, 0.0, 0.0), pc0.yaw)
+    pc0.update(0.0, integrate=False)
     assert pc.acc_sp[0] == pytest.approx(pc0.acc_sp[0] + 1.0)
     # per-setpoint overrides
     pc = pos_update(make_pos(h), pos=(100.0, 0.0, -5.0), max_speed_mps=12.0)

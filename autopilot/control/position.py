@@ -15,7 +15,7 @@ Stages (PX4 equation in each comment in the code):
    MPC_XY_CRUISE for a position-only setpoint, MPC_XY_VEL_MAX otherwise, or the setpoint's
    ``max_speed_mps`` (never above MPC_XY_VEL_MAX). Vertically MPC_Z_VEL_MAX_UP/DN (and
    ``max_speed_mps`` when smaller).
-2. acceleration = PID on the velocity error (D on the measured acceleration) + a_ff, limited
+2. acceleration = PID on the velocity error (D on its rate, a_ff - a) + a_ff, limited
    to MPC_ACC_HOR_MAX horizontally (or ``max_accel_mps2``) and MPC_ACC_UP_MAX /
    MPC_ACC_DOWN_MAX vertically (or ``max_accel_mps2`` when smaller). An acceleration-only
    setpoint skips the PID but keeps the (frozen) integrator, the current disturbance
@@ -268,10 +268,16 @@ class PositionControl:
             vsz = p0z + f0z
             vsz = -vup if vsz < -vup else (vdn if vsz > vdn else vsz)
             self.vel_sp = (vsx, vsy, vsz)
-            # -- 2) velocity PID (D on the measured acceleration) + feed-forward
+            # -- 2) velocity PID + feed-forward. D on the velocity error's rate, taking the
+            # acceleration feed-forward as the setpoint's rate: d/dt (v_sp - v) = a_ff - a.
+            # (PX4 differentiates the measurement alone, -kd a, which in a steady turn
+            # cancels kd x the centripetal feed-forward: 10 % of it at kd 0.1, 0.2 m of
+            # cross-track error on circle4.)
             ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
             kp, kd = self.vel_p, self.vel_d
             ad = self.vel_dot
+            if af is not None:
+                ad = (ad[0] - af[0], ad[1] - af[1], ad[2] - af[2])
             ax = kp[0] * ex + integ[0] - kd[0] * ad[0]
             ay = kp[1] * ey + integ[1] - kd[1] * ad[1]
             az = kp[2] * ez + integ[2] - kd[2] * ad[2]

@@ -50,13 +50,15 @@ class NavContext:
 
     ``home_ned_m`` is the home position (where the vehicle armed, on the ground) in the
     estimator's NED frame. ``camera_frames`` maps a camera kind (``"rgb"``, ``"depth"``) to its
-    latest frame, for the vision and learned racers; None when no camera is wired. ``fence``
+    latest frame (``sitl.camera.CameraFrame``), and ``camera_models`` to its intrinsics and mount,
+    for the navigators that look; None when no camera is wired. ``fence``
     is the inclusion fence in force (None: no fence)."""
     mission: Mission
     home_ned_m: np.ndarray  # (3,)
     params: ParamStore
     camera_frames: Mapping[str, Any] | None = None
     fence: Fence | None = None
+    camera_models: Mapping[str, Any] | None = None  # kind -> sitl.camera.CameraModel
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,11 @@ class Navigator(ABC):
 
     @abstractmethod
     def progress(self) -> NavProgress: ...
+
+    def camera_kinds(self, params: ParamStore) -> tuple[str, ...]:
+        """The camera streams (``"rgb"``, ``"depth"``) this navigator looks at: the runner
+        renders or receives only those. None by default."""
+        return ()
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, nav_id={self.nav_id})"

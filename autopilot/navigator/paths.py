@@ -192,8 +192,12 @@ class PathFollower:
     """
 
     def __init__(self, path: SampledPath, v_max_mps: float, a_max_mps2: float,
-                 v_end_mps: float = 0.0, speed0_mps: float = 0.0, s0_m: float = 0.0):
+                 v_end_mps: float = 0.0, speed0_mps: float = 0.0, s0_m: float = 0.0,
+                 ff_lead_s: float = 0.0, ff_gain: float = 1.0):
         self.path = path
+        # The centripetal feed-forward is ff_gain x that of the path ff_lead_s ahead (at the
+        # commanded speed): what the vehicle needs now, given the lag of its attitude loops.
+        self.ff_lead_s, self.ff_gain = float(ff_lead_s), float(ff_gain)
         self.v_max_mps, self.a_max_mps2 = float(v_max_mps), float(a_max_mps2)
         self.profile = speed_profile(path, v_max_mps, a_max_mps2, v_end_mps)
         self.s_m = float(s0_m)
@@ -225,6 +229,8 @@ class PathFollower:
         ds = 0.25
         dv_ds = (self.profile_speed(s + ds) - v_prof) / ds if s + ds <= path.length_m else 0.0
         a_tan = speed * dv_ds if speed >= v_prof - 1e-6 else a_up
-        acc = kvec * speed * speed + tan * a_tan
+        if self.ff_lead_s > 0.0:
+            kvec = path.curvature_vector(min(s + speed * self.ff_lead_s, path.length_m))
+        acc = kvec * (self.ff_gain * speed * speed) + tan * a_tan
         return FollowOutput(s, path.point(s), tan * speed, acc, tan, speed,
                             path.length_m - s)

@@ -98,6 +98,9 @@ class NavigatorSwitcher:
             return self.active.progress()
         return self._pending[2] if self._pending and self._pending[2] else NavProgress()
 
+    def camera_kinds(self, params) -> tuple[str, ...]:
+        return self.active.camera_kinds(params) if self.active is not None else ()
+
     def pop_notices(self) -> list[str]:
         out, self._notices = self._notices, []
         return out

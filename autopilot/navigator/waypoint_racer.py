@@ -50,6 +50,7 @@ from autopilot.messages import Setpoint, TrajectorySetpoint, VehicleEstimate
 from autopilot.mission import RaceGate, RaceMission
 from autopilot.navigator.base import (Navigator, NavigatorError, NavContext, NavProgress,
                                       WAYPOINT_RACER_ID)
+from autopilot.navigator.gate_refiner import GateRefiner
 from autopilot.navigator.paths import PathFollower, SampledPath, speed_profile
 from autopilot.params import ParamStore, declare
 from missions.frames import quat_to_euler
@@ -69,6 +70,19 @@ RACE_TAN_GAIN = declare("RACE_TAN_GAIN", 1.0, min=0.2, max=3.0,
                                     "distance between the gates (longer: straighter through "
                                     "the gates, tighter between them)")
 
+RACE_GATE_CAM = declare("RACE_GATE_CAM", 1, min=0, max=1, is_int=True,
+                        description="1: correct the mapped gate centres with the RGB camera "
+                                    "(classical gate detector) when one is wired; 0: fly the "
+                                    "map as given")
+
+RACE_FF_LEAD = declare("RACE_FF_LEAD", 0.2, unit="s", min=0.0, max=0.5,
+                       description="The centripetal acceleration fed forward is the path's "
+                                   "this far ahead, for the lag of the attitude and rate loops")
+RACE_FF_GAIN = declare("RACE_FF_GAIN", 1.1, min=0.5, max=2.0,
+                       description="Gain on the centripetal acceleration fed forward")
+
+REPLAN_M = 0.05  # the gate's refined centre moved this far: the section is re-planned
+REPLAN_MIN_LEFT_M = 1.0  # ... unless the vehicle is this close to its end
 PASS_WINDOW_M = 2.0  # a plane crossing this far beyond the mapped opening still counts
 _PATH_SAMPLES = 160
 _YAW_LOOKAHEAD_S = 0.3  # yaw faces the path this far ahead (at the commanded speed)
@@ -123,6 +137,8 @@ class WaypointRacer(Navigator):
         self._entry_speed: dict[tuple, float] = {}
         self._race_key: tuple | None = None
         self._race: RaceMission | None = None
+        self._refiner: GateRefiner | None = None
+        self._ff = (0.0, 1.0)
         self.set_sections(sections)
         self._clear()
 
@@ -168,6 +184,7 @@ class WaypointRacer(Navigator):
         if race is None or not race.gates:
             raise NavigatorError("the waypoint racer needs a race mission with gates")
         self._bind(race, ctx.params)
+        self._look(ctx, est)
         if not (0 <= self._gate < self._n and 0 <= self._lap < self._laps):
             raise NavigatorError(f"progress (gate {self._gate}, lap {self._lap}) is outside "
                                  f"a race of {self._n} gates x {self._laps} laps")
@@ -202,10 +219,14 @@ class WaypointRacer(Navigator):
     def _bind(self, race: RaceMission, params: ParamStore) -> None:
         """Cache the gate-to-gate paths of this race (rebuilt if the race or the tangent gain
         changes)."""
+        self._ff = (float(params[RACE_FF_LEAD]), float(params[RACE_FF_GAIN]))
+        if self._follower is not None:
+            self._follower.ff_lead_s, self._follower.ff_gain = self._ff
         key = (len(race.gates), race.laps, float(params[RACE_TAN_GAIN]))
         if race is self._race and key == self._race_key:
             return
         self._race, self._race_key, self._n, self._laps = race, key, len(race.gates), race.laps
+        self._refiner = GateRefiner(race.gates)
         self._gate_paths.clear()
         self._entry_speed.clear()
         self._tan_gain = key[2]
@@ -241,7 +262,7 @@ class WaypointRacer(Navigator):
 
     def _start_section_from_state(self, race: RaceMission, p, v, secs) -> None:
         """The first section flown after a reset: from the vehicle, along its velocity."""
-        gate = race.gates[self._gate]
+        gate = self._target(race, self._gate)
         vh = np.array([v[0], v[1], 0.0])
         if np.linalg.norm(vh) >= _MIN_SPEED_FOR_TANGENT_MPS:
             d0 = _unit(vh)
@@ -255,12 +276,13 @@ class WaypointRacer(Navigator):
     def _begin(self, race: RaceMission, path: SampledPath, secs, speed0: float) -> None:
         sec = secs[self._gate]
         v_end = self._next_entry_speed(race, secs)
-        self._follower = PathFollower(path, sec.vel_max_mps, sec.acc_max_mps2, v_end, speed0)
+        self._follower = PathFollower(path, sec.vel_max_mps, sec.acc_max_mps2, v_end, speed0,
+                                      ff_lead_s=self._ff[0], ff_gain=self._ff[1])
         self._limits = (sec, v_end)
         self._plane_prev = None
 
     def _check_gate(self, race: RaceMission, p: np.ndarray, secs) -> None:
-        gate = race.gates[self._gate]
+        gate = self._target(race, self._gate)
         rel = p - gate.position_ned_m
         s_now = float(gate.normal_ned @ rel)
         passed = False
@@ -292,8 +314,40 @@ class WaypointRacer(Navigator):
         self._gate += 1
         if self._gate == self._n:
             self._gate, self._lap = 0, self._lap + 1
-        path = gate_section_path(start, start_dir, race.gates[self._gate], self._tan_gain)
+        path = gate_section_path(start, start_dir, self._target(race, self._gate),
+                                 self._tan_gain)
         self._begin(race, path, secs, speed)
+
+    # ----------------------------------------------------------------- camera
+    def camera_kinds(self, params: ParamStore) -> tuple[str, ...]:
+        """The camera streams this navigator uses (the vehicle wires only those)."""
+        return ("rgb",) if int(params[RACE_GATE_CAM]) else ()
+
+    def _target(self, race: RaceMission, i: int) -> RaceGate:
+        """Gate ``i`` as flown: the map's, with its centre refined by the camera."""
+        return self._refiner.gate(i) if self._refiner is not None else race.gates[i]
+
+    def _look(self, ctx: NavContext, est: VehicleEstimate) -> None:
+        """Refine the current and the next gate from the latest RGB frame; re-plan the
+        section from the current setpoint when the current gate moved."""
+        frames, models = ctx.camera_frames, ctx.camera_models
+        if (self._finished or not frames or not models or "rgb" not in frames
+                or "rgb" not in models or not int(ctx.params[RACE_GATE_CAM])):
+            return
+        targets = (self._gate, (self._gate + 1) % self._n)
+        changed = self._refiner.observe(frames["rgb"], models["rgb"], est.position_ned_m,
+                                        est.quat_wxyz, targets)
+        f = self._follower
+        if self._gate not in changed or f is None:
+            return
+        gate = self._target(self._race, self._gate)
+        end = f.path.point(f.path.length_m)
+        if (float(np.linalg.norm(gate.position_ned_m - end)) < REPLAN_M
+                or f.path.length_m - f.s_m < REPLAN_MIN_LEFT_M):
+            return
+        path = gate_section_path(f.path.point(f.s_m), f.path.tangent(f.s_m), gate,
+                                 self._tan_gain)
+        self._begin(self._race, path, self.sections(self._n, ctx.params), f.speed_mps)
 
     def _track(self, race: RaceMission, p: np.ndarray, dt_s: float, secs) -> Setpoint:
         sec = secs[self._gate]

@@ -1,0 +1,149 @@
+"""Client of the SITL's camera stream (TCP 4600+N, :mod:`sitl.server`).
+
+The autopilot connects at start-up and reads the stream description (sizes, field of view,
+mount: a :class:`sitl.camera.CameraModel` per stream). It then asks for the streams its
+navigator looks at (none outside a race), and whenever that changes; the request goes out
+before the cycle's actuator message, so the SITL applies it from the next frame on, exactly as
+the in-process runner does (:mod:`autopilot.runner`). Frames stamped ``t`` arrive before the
+HIL_SENSOR stamped ``t``; :meth:`CameraLink.poll` takes whatever has arrived, without
+blocking, after each HIL_SENSOR, and then waits (``wait_for``) for the frames of the streams
+in force that the SITL's schedule (:func:`sitl.sim.periodic_due`, from the rates in the
+description) puts before that HIL_SENSOR: frames travel on their own socket, and nothing else
+orders them against the HIL_SENSOR on a loaded machine.
+"""
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+from sitl.camera import CameraFrame, CameraModel, FrameDecoder, FrameFormatError
+from sitl.sim import periodic_due
+
+RCVBUF_BYTES = 4 << 20  # a few RGB frames: the SITL never blocks on a full buffer
+FRAME_TIMEOUT_S = 10.0  # a due frame that has not come by then: the stream is broken
+
+
+class CameraLinkError(ConnectionError):
+    """The camera stream could not be reached or sent something malformed."""
+
+
+class CameraLink:
+    def __init__(self, host: str, port: int, connect_timeout_s: float = 10.0):
+        self.address = f"tcp:{host}:{port}"
+        deadline = time.monotonic() + connect_timeout_s
+        while True:
+            try:
+                sock = socket.create_connection((host, port), timeout=2.0)
+                break
+            except OSError as e:
+                if time.monotonic() >= deadline:
+                    raise CameraLinkError(f"camera stream {self.address}: {e}") from None
+                time.sleep(0.1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        self.sock = sock
+        self.models = self._read_hello(deadline)
+        sock.setblocking(False)
+        self.decoder = FrameDecoder()
+        self.requested: tuple[str, ...] | None = None
+        self._in_force: tuple[str, ...] = ()  # what the SITL renders for the next output
+        self._pending: tuple[str, ...] | None = None
+        self._next_due = {k: [0] for k in self.periods_us}
+        self._received: list[CameraFrame] = []
+        self.request(())  # nothing until a navigator looks (read before the first HIL_SENSOR)
+        self._in_force, self._pending = (), None
+
+    def _read_hello(self, deadline: float) -> dict[str, CameraModel]:
+        buf = b""
+        while b"\n" not in buf:
+            self.sock.settimeout(max(deadline - time.monotonic(), 0.1))
+            try:
+                chunk = self.sock.recv(4096)
+            except OSError as e:
+                raise CameraLinkError(f"camera stream {self.address}: no description ({e})") \
+                    from None
+            if not chunk:
+                raise CameraLinkError(f"camera stream {self.address}: closed before its "
+                                      f"description")
+            buf += chunk
+        line, rest = buf.split(b"\n", 1)
+        self._early = rest  # frames cannot come before a request, but keep anything
+        try:
+            streams = json.loads(line)["streams"]
+            self.periods_us = {s["kind"]: int(round(1e6 / float(s["rate_hz"])))
+                               for s in streams}
+            return {s["kind"]: CameraModel(
+                int(s["width_px"]), int(s["height_px"]), float(s.get("hfov_deg", 90.0)),
+                tuple(float(x) for x in s.get("mount_pos_frd_m", (0.0, 0.0, 0.0))),
+                float(s.get("mount_pitch_deg", 0.0)), float(s.get("max_range_m", 20.0)))
+                for s in streams}
+        except (ValueError, KeyError, TypeError) as e:
+            raise CameraLinkError(f"camera stream {self.address}: bad description: {e}") \
+                from None
+
+    def request(self, kinds: tuple[str, ...]) -> None:
+        """Ask for these streams from the next frame on (sent only when it changes)."""
+        kinds = tuple(k for k in kinds if k in self.models)
+        if kinds == self.requested:
+            return
+        self.requested = self._pending = kinds
+        self.sock.setblocking(True)
+        try:
+            self.sock.sendall((json.dumps({"streams": list(kinds)}) + "\n").encode())
+        finally:
+            self.sock.setblocking(False)
+
+    def frames_for(self, time_us: int) -> list[CameraFrame]:
+        """The frames that precede the HIL_SENSOR stamped ``time_us`` (call once for every
+        HIL_SENSOR, from the first): those that have arrived, and any still due, waited for."""
+        if self._pending is not None:  # requested after the previous HIL_SENSOR: in force now
+            self._in_force, self._pending = self._pending, None
+        due = [k for k, nxt in self._next_due.items()
+               if periodic_due(time_us, nxt, 0, self.periods_us[k]) and k in self._in_force]
+        frames = self._received + self.poll()
+        self._received = []
+        deadline = None
+        while any(not any(f.kind == k and f.time_us == time_us for f in frames) for k in due):
+            if deadline is None:
+                deadline = time.monotonic() + FRAME_TIMEOUT_S
+            elif time.monotonic() > deadline:
+                raise CameraLinkError(f"camera stream {self.address}: frames {due} due at "
+                                      f"t={time_us} us did not come")
+            self.sock.setblocking(True)
+            self.sock.settimeout(0.5)
+            try:
+                chunk = self.sock.recv(1 << 20)
+            except TimeoutError:
+                chunk = None
+            finally:
+                self.sock.setblocking(False)
+            if chunk == b"":
+                raise CameraLinkError(f"camera stream {self.address}: closed")
+            if chunk:
+                frames += self._decode(chunk)
+        early = [f for f in frames if f.time_us > time_us]
+        self._received = early
+        return [f for f in frames if f.time_us <= time_us]
+
+    def _decode(self, chunk: bytes) -> list[CameraFrame]:
+        try:
+            return self.decoder.feed(chunk)
+        except FrameFormatError as e:
+            raise CameraLinkError(f"camera stream {self.address}: {e}") from None
+
+    def poll(self) -> list[CameraFrame]:
+        """The frames that have arrived, oldest first (never blocks)."""
+        chunks = [self._early] if self._early else []
+        self._early = b""
+        while True:
+            try:
+                chunk = self.sock.recv(1 << 20)
+            except (BlockingIOError, InterruptedError):
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        return self._decode(b"".join(chunks)) if chunks else []
+
+    def close(self) -> None:
+        self.sock.close()

@@ -1,0 +1,194 @@
+"""Tests of the camera side of the autopilot: the classical gate detector and locator
+(autopilot/perception/), the gate-map refiner (autopilot/navigator/gate_refiner.py), the camera
+stream client against a real SITL process (autopilot/camlink.py), and the waypoint racer
+correcting a noisy map with its camera."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.camlink import CameraLink
+from autopilot.control.airframes import airframe_params
+from autopilot.mission import race_mission_from_course
+from autopilot.navigator.gate_refiner import GateRefiner
+from autopilot.params import ParamStore
+from autopilot.perception import detect_gates, locate_gate
+from autopilot.perception.gate_detector import diagonal_intersection, order_corners
+from autopilot.runner import fly_race
+from conftest import sitl_process
+from missions.course import load_course
+from missions.frames import euler_to_quat
+from sitl.airframe import load_airframe
+from sitl.camera import CameraFrame, RgbRenderer
+from sitl.sim import SimConfig, Simulation
+
+
+@pytest.fixture(scope="module")
+def godrones():
+    course = load_course("godrones")
+    sim = Simulation(course, load_airframe("racer5"), SimConfig(seed=0))
+    cam = sim.camera_model("rgb")
+    return course, cam, RgbRenderer(sim.world, cam)
+
+
+def _centre(g) -> np.ndarray:
+    return np.array([g.north_m, g.east_m, g.down_m])
+
+
+def _normal(g) -> np.ndarray:
+    y = math.radians(g.yaw_deg)
+    return np.array([math.cos(y), math.sin(y), 0.0])
+
+
+def _approach_pose(g, dist_m, rng):
+    pos = _centre(g) - dist_m * _normal(g) + rng.uniform(-1, 1, 3) * [1.0, 1.0, 0.4]
+    q = euler_to_quat(rng.uniform(-0.2, 0.2), rng.uniform(-0.3, 0.1),
+                      math.radians(g.yaw_deg) + rng.uniform(-0.3, 0.3))
+    return pos, q
+
+
+# ----------------------------------------------------------------------- pure geometry
+def test_order_corners_and_diagonal_intersection():
+    sq = np.array([[10.0, 0.0], [0.0, 10.0], [0.0, 0.0], [10.0, 10.0]])  # shuffled
+    np.testing.assert_allclose(order_corners(sq), [[0, 0], [10, 0], [10, 10], [0, 10]])
+    np.testing.assert_allclose(diagonal_intersection(order_corners(sq)), [5.0, 5.0])
+    # a perspective quad: the diagonals cross where the centre projects, not at the mean
+    quad = np.array([[0.0, 0.0], [8.0, 1.0], [8.0, 5.0], [0.0, 6.0]])
+    c = diagonal_intersection(quad)
+    assert c[0] > 4.0 and 2.9 < c[1] < 3.1
+
+
+def test_detector_refuses_a_wrong_image():
+    with pytest.raises(ValueError, match="uint8 BGR"):
+        detect_gates(np.zeros((10, 10), np.float32))
+    assert detect_gates(np.zeros((240, 320, 3), np.uint8)) == []
+
+
+# ----------------------------------------------------------------------- detector + PnP
+def test_detector_locates_rendered_gates(godrones):
+    """Rendered godrones gates from 2-12 m, off-axis and tilted, with the true pose: the
+    located centre is within a few centimetres at close range."""
+    course, cam, render = godrones
+    rng = np.random.default_rng(1)
+    errs = {(2, 5): [], (5, 8): [], (8, 12): []}
+    tries = {k: 0 for k in errs}
+    for g in course.gates:
+        for _ in range(5):
+            d = rng.uniform(2, 12)
+            pos, q = _approach_pose(g, d, rng)
+            band = next(k for k in errs if k[0] <= d < k[1])
+            tries[band] += 1
+            obs = [locate_gate(det, cam, pos, q, g.width_m, g.height_m, g.thickness_m)
+                   for det in detect_gates(render.render(pos, q)) if det.complete]
+            near = [np.linalg.norm(o.center_ned_m - _centre(g)) for o in obs if o is not None]
+            near = [e for e in near if e < 3.0]
+            if near:
+                errs[band].append(min(near))
+    found = sum(len(v) for v in errs.values()) / sum(tries.values())
+    summary = {f"{k[0]}-{k[1]} m": (len(v), tries[k], round(float(np.median(v)), 3),
+                                    round(float(np.max(v)), 3)) for k, v in errs.items()}
+    print("\nfound, tries, median and max centre error (m):", summary)
+    assert found >= 0.75  # the rest: gate partly outside the image or overlapping another
+    assert np.median(errs[(2, 5)]) <= 0.12 and np.median(errs[(5, 8)]) <= 0.12
+    assert np.median(errs[(8, 12)]) <= 0.2
+    assert max(max(v) for v in errs.values()) <= 0.5
+
+
+def test_locator_normal_points_along_the_flight_direction(godrones):
+    course, cam, render = godrones
+    g = course.gates[2]
+    rng = np.random.default_rng(3)
+    pos, q = _approach_pose(g, 5.0, rng)
+    obs = [locate_gate(d, cam, pos, q, g.width_m, g.height_m, g.thickness_m)
+           for d in detect_gates(render.render(pos, q)) if d.complete]
+    best = min((o for o in obs if o is not None),
+               key=lambda o: np.linalg.norm(o.center_ned_m - _centre(g)))
+    assert abs(best.range_m - np.linalg.norm(_centre(g) - pos)) < 0.3
+    assert float(best.normal_ned @ _normal(g)) > math.cos(math.radians(15))
+
+
+# ----------------------------------------------------------------------- refiner
+def test_refiner_moves_a_wrong_map_entry_onto_the_seen_gate(godrones):
+    """A gate mapped 2.5 m off is refined to within 0.15 m of the true centre over an
+    approach; the gate not looked for keeps its mapped centre."""
+    course, cam, render = godrones
+    mission = race_mission_from_course(course, noisy_map=False)
+    gates = list(mission.race.gates)
+    true_c = gates[3].position_ned_m.copy()
+    from dataclasses import replace
+    gates[3] = replace(gates[3], position_ned_m=true_c + np.array([1.5, -2.0, 0.3]))
+    ref = GateRefiner(tuple(gates))
+    g = course.gates[3]
+    for k, d in enumerate(np.linspace(9.0, 2.5, 25)):
+        pos = _centre(g) - d * _normal(g)
+        q = euler_to_quat(0.0, 0.0, math.radians(g.yaw_deg))
+        frame = CameraFrame.from_image(1000 * (k + 1), render.render(pos, q))
+        ref.observe(frame, cam, pos, q, targets=(3,))
+    assert ref.observations[3] >= 15
+    err = float(np.linalg.norm(ref.centre(3) - true_c))
+    print(f"\nrefined gate 3: {ref.observations[3]} observations, error {err:.3f} m "
+          f"(mapped 2.55 m off)")
+    assert err <= 0.15
+    np.testing.assert_array_equal(ref.centre(4), gates[4].position_ned_m)
+    # the same frame twice is used once
+    n = ref.observations[3]
+    ref.observe(frame, cam, pos, q, targets=(3,))
+    assert ref.observations[3] == n
+
+
+# ----------------------------------------------------------------------- camera stream
+def test_camera_link_gets_only_the_requested_stream_in_lockstep():
+    """Against a real SITL: the description carries the camera model; nothing is rendered
+    before a request; after asking for rgb every due rgb frame comes before its HIL_SENSOR
+    and no depth frame comes at all."""
+    from autopilot.simlink import TcpSimLink
+    with sitl_process("--course", "circle8", "--duration", "3") as (_proc, port):
+        cam = CameraLink("127.0.0.1", port + 40, 10.0)
+        assert cam.models["rgb"].width_px == 320 and cam.models["depth"].width_px == 256
+        assert cam.models["rgb"].mount_pitch_deg == pytest.approx(
+            load_airframe("racer5").camera_pitch_deg)
+        link = TcpSimLink("127.0.0.1", port, 10.0)
+        got, cycles = [], 0
+        try:
+            while cycles < 200:
+                cycle = link.next_cycle()
+                if cycle is None:
+                    break
+                frames = cam.frames_for(cycle.time_us)
+                got += [(f.kind, f.time_us, cycle.time_us) for f in frames]
+                if cycles == 50:
+                    cam.request(("rgb",))
+                link.send_actuators(cycle.time_us, [0.0] * 4, False)
+                cycles += 1
+        finally:
+            link.close()
+            cam.close()
+    assert cycles == 200
+    kinds = {k for k, _, _ in got}
+    assert kinds == {"rgb"}
+    # 150 cycles of 4 ms after the request at 30 Hz: 17-18 frames, each stamped with the
+    # HIL_SENSOR it came with
+    assert 17 <= len(got) <= 19
+    assert all(t_frame == t_cycle for _, t_frame, t_cycle in got)
+    assert min(t for _, t, _ in got) > 50 * 4000
+
+
+# ----------------------------------------------------------------------- racer
+def test_waypoint_racer_flies_godrones_noisy_map_with_its_camera():
+    """godrones hands the flyer a map off by up to 3.8 m. With the camera (RACE_GATE_CAM 1,
+    the default) the racer completes it; flying the map alone it cannot."""
+    course, frame = load_course("godrones"), load_airframe("racer5")
+    results = {}
+    for cam in (1, 0):
+        params = ParamStore(airframe_params("racer5"))
+        params.set("RACE_GATE_CAM", cam)
+        out = fly_race(course, frame, seed=4, params=params, max_sim_s=80.0)
+        results[cam] = out.result
+    print("\ngodrones seed 4, camera on:", {k: results[1][k] for k in
+                                           ("completed", "gates_passed", "collisions")},
+          "camera off:", {k: results[0][k] for k in ("completed", "gates_passed",
+                                                      "collisions")})
+    assert results[1]["completed"] and results[1]["collisions"] == 0
+    assert not results[0]["completed"]
