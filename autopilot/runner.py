@@ -113,7 +113,9 @@ class RaceOutcome:
 def fly_race(course: Course, airframe: Airframe, seed: int = 0, params: ParamStore | None = None,
              sim_config: SimConfig | None = None, max_sim_s: float = 300.0,
              log_dir=None, runner_hook=None) -> RaceOutcome:
-    """Arm, take off, race and land one course in process, as a ground station would."""
+    """Arm, take off, race and land one course in process, as a ground station would.
+    ``runner_hook(runner)`` is called after every step; a true return ends the flight there
+    (the genetic algorithm stops a race once it cannot beat the best time)."""
     import time
 
     from autopilot.racing import RaceSequencer
@@ -125,8 +127,8 @@ def fly_race(course: Course, airframe: Airframe, seed: int = 0, params: ParamSto
         while not seq.done and r.time_s < max_sim_s:
             r.step()
             seq.update(r.sim.time_us)
-            if runner_hook is not None:
-                runner_hook(r)
+            if runner_hook is not None and runner_hook(r):
+                break
     finally:
         r.close()
     wall = time.perf_counter() - t0

@@ -413,6 +413,11 @@ class Referee:
         return self._s.start_us is not None
 
     @property
+    def start_us(self) -> int | None:
+        """When the race clock started (lift-off), None before."""
+        return self._s.start_us
+
+    @property
     def progress(self) -> int:
         """Gates done (passed or missed) in race order, 0..gates_total."""
         return self._s.progress

@@ -65,6 +65,18 @@ RACE_ACC_RAD = declare("RACE_ACC_RAD", 0.5, unit="m", min=0.0, max=40.0,
                        description="Acceptance distance of each race section unless set per "
                                    "section: a gate this close to its mapped centre is done "
                                    "(the GA's dist)")
+# Per-section overrides, section i being the leg flown to gate i (what the genetic algorithm
+# writes, so that a tuned racer is a parameter file: `mavrace param load`). 0 = the default.
+MAX_SECTIONS = 32
+RACE_SEC_VEL = tuple(declare(f"RACE_S{i:02d}_VEL", 0.0, unit="m/s", min=0.0, max=40.0,
+                             description=f"Section {i} (to gate {i}) maximum speed; 0: "
+                                         f"RACE_VEL_MAX") for i in range(MAX_SECTIONS))
+RACE_SEC_ACC = tuple(declare(f"RACE_S{i:02d}_ACC", 0.0, unit="m/s^2", min=0.0, max=40.0,
+                             description=f"Section {i} maximum acceleration; 0: RACE_ACC_MAX")
+                     for i in range(MAX_SECTIONS))
+RACE_SEC_RAD = tuple(declare(f"RACE_S{i:02d}_RAD", 0.0, unit="m", min=0.0, max=40.0,
+                             description=f"Section {i} acceptance distance; 0: RACE_ACC_RAD")
+                     for i in range(MAX_SECTIONS))
 RACE_TAN_GAIN = declare("RACE_TAN_GAIN", 1.0, min=0.2, max=3.0,
                         description="Length of the path tangent at each gate, times the "
                                     "distance between the gates (longer: straighter through "
@@ -106,9 +118,20 @@ class SectionParams:
                                  f"got {self.acc_dist_m!r}")
 
     @classmethod
-    def from_params(cls, params: ParamStore) -> "SectionParams":
-        return cls(float(params[RACE_VEL_MAX]), float(params[RACE_ACC_MAX]),
-                   float(params[RACE_ACC_RAD]))
+    def from_params(cls, params: ParamStore, section: int | None = None) -> "SectionParams":
+        """The racer-wide defaults, with section ``section``'s overrides (those set > 0)."""
+        vel, acc, rad = (float(params[RACE_VEL_MAX]), float(params[RACE_ACC_MAX]),
+                         float(params[RACE_ACC_RAD]))
+        if section is not None and section < MAX_SECTIONS:
+            vel = float(params[RACE_SEC_VEL[section]]) or vel
+            acc = float(params[RACE_SEC_ACC[section]]) or acc
+            rad = float(params[RACE_SEC_RAD[section]]) or rad
+        return cls(vel, acc, rad)
+
+    def to_params(self, section: int) -> dict[str, float]:
+        """This section as the parameters that :meth:`from_params` reads back."""
+        return {RACE_SEC_VEL[section]: self.vel_max_mps, RACE_SEC_ACC[section]:
+                self.acc_max_mps2, RACE_SEC_RAD[section]: self.acc_dist_m}
 
 
 def gate_section_path(start_ned_m: np.ndarray, start_dir: np.ndarray, gate: RaceGate,
@@ -162,7 +185,7 @@ class WaypointRacer(Navigator):
             if len(self._sections) != n_gates:
                 raise NavigatorError(f"{len(self._sections)} sections set for {n_gates} gates")
             return self._sections
-        return (SectionParams.from_params(params),) * n_gates
+        return tuple(SectionParams.from_params(params, i) for i in range(n_gates))
 
     # ----------------------------------------------------------------- Navigator
     def reset(self, now_us: int, est: VehicleEstimate,
