@@ -11,13 +11,14 @@ $(BIN)/python:
 	$(BIN)/pip install -q --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e '.[test]'
 	touch $(STAMP)
 
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/mavrace-sitl --demo
+	$(BIN)/mavrace demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -15,30 +15,11 @@ import time
 
 import numpy as np
 
+from gcs.stack import Ports, Stack, StackConfig, free_port_block, free_udp_port
 from missions.course import Course
 from sitl.airframe import Airframe
 from sitl.sim import SimConfig
 from sitl.testflyer import TestController, TestFlyerClient
-
-
-def free_port_block() -> int:
-    """A base port p with p, p+40 and p+80 free on loopback."""
-    for _ in range(50):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            p = s.getsockname()[1]
-        if p + 80 > 65535:
-            continue
-        ok = True
-        for q in (p, p + 40, p + 80):
-            with socket.socket() as t:
-                try:
-                    t.bind(("127.0.0.1", q))
-                except OSError:
-                    ok = False
-        if ok:
-            return p
-    raise RuntimeError("no free port block on loopback")
 
 
 def gate_plan(course: Course, lead_m: float = 2.0) -> list[np.ndarray]:
@@ -70,42 +51,42 @@ def connect_retry(host: str, port: int, timeout_s: float = 20.0, **kw) -> TestFl
 def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: float = 300.0,
              flyer: str = "autopilot") -> int:
     """Start a SITL process, fly it with ``flyer`` ("autopilot": the real flight stack as its
-    own process; "test": the built-in test flyer) and print what the referee saw."""
-    port = free_port_block()
-    cmd = [sys.executable, "-m", "sitl.cli", "--course", course.source or course.name,
-           "--airframe", airframe.name, "--port", str(port), "--seed", str(cfg.seed),
-           "--duration", str(max_sim_s)]
-    print(f"demo: starting mavrace-sitl {' '.join(cmd[3:])}", flush=True)
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
-    pilot = None
+    own process; "test": the built-in test flyer) and print what the referee saw. The
+    processes are launched and stopped by :mod:`gcs.stack`, as ``mavrace`` does."""
+    ports = Ports(free_port_block(), free_udp_port(), free_udp_port(), (0, 0))
+    name = course.source or course.name
+    extra = ("--mission", name, "--auto-race", "--exit-after-race")
+    stack = Stack(StackConfig(course=name, airframe=airframe.name, seed=cfg.seed, ports=ports,
+                              duration_s=max_sim_s, autopilot_args=extra))
+    print(f"demo: starting mavrace-sitl {' '.join(stack.config.sitl_command()[3:])}",
+          flush=True)
     result = None
     try:
-        ref = _connect_referee(port)
+        stack.start_sitl()
+        ref = _connect_referee(ports.sim)
         if flyer == "autopilot":
-            acmd = [sys.executable, "-m", "autopilot.cli", "--sim", f"tcp:127.0.0.1:{port}",
-                    "--airframe", airframe.name, "--mission", course.source or course.name,
-                    "--auto-race", "--exit-after-race"]
-            print(f"demo: starting mavrace-autopilot {' '.join(acmd[3:])}", flush=True)
-            pilot = subprocess.Popen(acmd, stdout=subprocess.PIPE, text=True)
+            print(f"demo: starting mavrace-autopilot "
+                  f"{' '.join(stack.config.autopilot_command()[3:])}", flush=True)
+            stack.start_autopilot(stdout=subprocess.PIPE)
+            pilot = stack.autopilot
             buf = b""
             while pilot.poll() is None:
                 buf = _pump_events(ref, buf, 0.2)
             said = pilot.stdout.read().strip()
             if said:
                 print(f"  autopilot: {said}")
-            proc.terminate()  # the race is over: stop the simulator, which reports the result
+            stack.sitl.terminate()  # the race is over: stop the simulator, it reports the result
         else:
             o = course.origin
-            client = connect_retry("127.0.0.1", port, origin=(o.lat_deg, o.lon_deg, o.alt_m))
+            client = connect_retry("127.0.0.1", ports.sim, origin=(o.lat_deg, o.lon_deg,
+                                                                   o.alt_m))
             ref.setblocking(False)
             _fly(client, ref, course)
         result = _read_result(ref)
-        proc.wait(timeout=20)
+        stack.sitl.wait(timeout=20)
     finally:
-        for p in (pilot, proc):
-            if p is not None and p.poll() is None:
-                p.terminate()
-                p.wait(timeout=10)
+        stack.stop()
+    pilot = stack.autopilot
     if result is None:
         print("demo: the SITL gave no result", file=sys.stderr)
         return 1
