@@ -1,15 +1,19 @@
 """Client of the SITL's camera stream (TCP 4600+N, :mod:`sitl.server`).
 
 The autopilot connects at start-up and reads the stream description (sizes, field of view,
-mount: a :class:`sitl.camera.CameraModel` per stream). It then asks for the streams its
-navigator looks at (none outside a race), and whenever that changes; the request goes out
-before the cycle's actuator message, so the SITL applies it from the next frame on, exactly as
-the in-process runner does (:mod:`autopilot.runner`). Frames stamped ``t`` arrive before the
-HIL_SENSOR stamped ``t``; :meth:`CameraLink.poll` takes whatever has arrived, without
-blocking, after each HIL_SENSOR, and then waits (``wait_for``) for the frames of the streams
-in force that the SITL's schedule (:func:`sitl.sim.periodic_due`, from the rates in the
-description) puts before that HIL_SENSOR: frames travel on their own socket, and nothing else
-orders them against the HIL_SENSOR on a loaded machine.
+mount: a :class:`sitl.camera.CameraModel` per stream). It then chooses the streams its
+navigator looks at (none outside a race), whenever that changes, *in band on the simulator
+link*: :meth:`CameraLink.request` gives the kinds to send with
+:meth:`autopilot.simlink.TcpSimLink.send_camera_request` before the cycle's actuator
+message, so the SITL applies the choice from the next output on, exactly as the in-process
+runner does (:mod:`autopilot.runner`), whatever the load on the machine.
+
+Frames travel on their own socket, and nothing orders them against the HIL_SENSOR of the
+same time. :meth:`CameraLink.frames_for` therefore knows from the SITL's schedule
+(:func:`sitl.sim.periodic_due`, with the rates of the description) which frames of the
+streams in force precede each HIL_SENSOR, waits for exactly those, and drops frames of
+streams not in force (the SITL renders every stream for a new reader until the flyer
+chooses).
 """
 from __future__ import annotations
 
@@ -50,8 +54,6 @@ class CameraLink:
         self._pending: tuple[str, ...] | None = None
         self._next_due = {k: [0] for k in self.periods_us}
         self._received: list[CameraFrame] = []
-        self.request(())  # nothing until a navigator looks (read before the first HIL_SENSOR)
-        self._in_force, self._pending = (), None
 
     def _read_hello(self, deadline: float) -> dict[str, CameraModel]:
         buf = b""
@@ -81,17 +83,14 @@ class CameraLink:
             raise CameraLinkError(f"camera stream {self.address}: bad description: {e}") \
                 from None
 
-    def request(self, kinds: tuple[str, ...]) -> None:
-        """Ask for these streams from the next frame on (sent only when it changes)."""
+    def request(self, kinds: tuple[str, ...]) -> tuple[str, ...] | None:
+        """Choose these streams from the next output on. Returns the kinds to send on the
+        simulator link now, or None when nothing changed."""
         kinds = tuple(k for k in kinds if k in self.models)
         if kinds == self.requested:
-            return
+            return None
         self.requested = self._pending = kinds
-        self.sock.setblocking(True)
-        try:
-            self.sock.sendall((json.dumps({"streams": list(kinds)}) + "\n").encode())
-        finally:
-            self.sock.setblocking(False)
+        return kinds
 
     def frames_for(self, time_us: int) -> list[CameraFrame]:
         """The frames that precede the HIL_SENSOR stamped ``time_us`` (call once for every
@@ -121,9 +120,8 @@ class CameraLink:
                 raise CameraLinkError(f"camera stream {self.address}: closed")
             if chunk:
                 frames += self._decode(chunk)
-        early = [f for f in frames if f.time_us > time_us]
-        self._received = early
-        return [f for f in frames if f.time_us <= time_us]
+        self._received = [f for f in frames if f.time_us > time_us]
+        return [f for f in frames if f.time_us <= time_us and f.kind in self._in_force]
 
     def _decode(self, chunk: bytes) -> list[CameraFrame]:
         try:

@@ -3,11 +3,16 @@
     mavrace-autopilot --sim tcp:127.0.0.1:4560 [--params FILE] [--log DIR]
                       [--mission COURSE] [--auto-race] [--params-file FILE]
                       [--gcs-host HOST] [--gcs-api-port 14540] [--gcs-port 14550] [--no-gcs]
+                      [--signing-key FILE]
 
 The MAVLink endpoint sends, as PX4 SITL does, to HOST:14540 (API) and HOST:14550 (ground
 station); MAVSDK and MAVProxy listen there (``udpin://0.0.0.0:14540``). ``--params-file``
 keeps the parameters set over MAVLink (non-default values, saved atomically on change and on
 exit) and loads them at start, between the airframe defaults and ``--params``.
+
+``--signing-key FILE`` turns MAVLink 2 signing on when the file holds a key (32 bytes,
+optionally followed by the 8-byte timestamp, or 64 hex digits); a SETUP_SIGNING received
+later is saved there. See docs/mavlink.md.
 
 ``--mission COURSE`` preloads the course's race mission and fence as if a ground station had
 uploaded them; ``--auto-race`` then arms, takes off, races and lands by itself (for scripts
@@ -25,9 +30,10 @@ from pathlib import Path
 
 from autopilot.camlink import CameraLink, CameraLinkError
 from autopilot.control.airframes import AirframeParamsError, airframe_params
+from autopilot.mavlink.signing import SigningKeyError, load_key_file  # declares MAV_SIGN_CFG
 from autopilot.mission import race_mission_from_course
 from autopilot.params import ParamError, ParamStore
-from autopilot.paramfile import ParamFileError, load_param_file
+from autopilot.paramfile import ParamFileError, load_param_file, remove_stale_temp_files
 from autopilot.racing import RaceSequencer
 from autopilot.simlink import SimLinkError, TcpSimLink, parse_sim_address
 from autopilot.vehicle import Autopilot
@@ -68,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not connect to the camera stream (navigators that look fly blind)")
     p.add_argument("--params-file", type=Path, default=None,
                    help="persist parameters set over MAVLink here (loaded at start)")
+    p.add_argument("--signing-key", type=Path, default=None,
+                   help="MAVLink 2 signing key file: signing is required once it holds a "
+                        "key; SETUP_SIGNING saves its key here")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -84,16 +93,23 @@ def main(argv: list[str] | None = None) -> int:
     try:
         host, port = parse_sim_address(args.sim)
         params = ParamStore(airframe_params(args.airframe))
-        if args.params_file is not None and args.params_file.exists():
-            _apply_persisted(params, load_param_file(args.params_file))
+        if args.params_file is not None:
+            if remove_stale_temp_files(args.params_file):  # left by a kill during a save
+                logging.getLogger("mavrace.autopilot").info("stale parameter temp files removed")
+            if args.params_file.exists():
+                _apply_persisted(params, load_param_file(args.params_file))
         if args.params is not None:
             for name, value in load_param_file(args.params).items():
                 params.set(name, value)
         course = load_course(args.mission) if args.mission else None
+        if args.signing_key is not None and args.signing_key.exists():
+            load_key_file(args.signing_key)  # a bad key file is bad input: exit 2 here
         local_ports = tuple(int(x) for x in args.gcs_local_ports.split(","))
         if len(local_ports) != 2 or not all(0 <= x < 65536 for x in local_ports):
             raise ValueError(f"--gcs-local-ports: two ports expected, got "
                              f"{args.gcs_local_ports!r}")
+    except SigningKeyError as e:
+        return _fail(f"--signing-key {e}")
     except (ValueError, ParamError, ParamFileError, CourseError, AirframeParamsError) as e:
         return _fail(str(e))
     if args.auto_race and course is None:
@@ -124,7 +140,11 @@ def main(argv: list[str] | None = None) -> int:
         try:
             endpoint = MavlinkEndpoint(autopilot, args.gcs_host,
                                        (args.gcs_api_port, args.gcs_port), local_ports,
-                                       params_file=args.params_file)
+                                       params_file=args.params_file,
+                                       signing_key_file=args.signing_key)
+        except SigningKeyError as e:
+            link.close()
+            return _fail(f"--signing-key {e}")
         except OSError as e:
             link.close()
             return _fail(f"MAVLink endpoint: {e}", 1)
@@ -154,14 +174,18 @@ def main(argv: list[str] | None = None) -> int:
                     autopilot.camera_frames[frame.kind] = frame
             out = autopilot.step(cycle)
             if camera is not None:  # before the actuators: see autopilot/camlink.py
-                camera.request(autopilot.camera_kinds())
+                kinds = camera.request(autopilot.camera_kinds())
+                if kinds is not None:
+                    link.send_camera_request(cycle.time_us, kinds)
             link.send_actuators(cycle.time_us, out.motors, out.armed)
             if endpoint is not None:
                 endpoint.note_gps(cycle.gps)
                 wall = time.monotonic()
                 if wall >= next_poll:  # at most 500 Hz: cheap beside a fast lockstep
-                    next_poll = wall + 0.002
-                    endpoint.poll(wall)
+                    endpoint.poll(wall, time.time())
+                    # counted from the end of the poll: a flood of datagrams (each poll
+                    # stops at its time budget) takes at most half of the loop's time
+                    next_poll = time.monotonic() + 0.002
             if sequencer is not None:
                 sequencer.update(cycle.time_us)
                 if sequencer.done:

@@ -47,16 +47,23 @@ def load_param_file(path: Path) -> dict[str, float]:
 
 
 def save_param_file(path: Path, values: dict[str, float], header: str = "") -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = [f"# {h}" for h in header.splitlines()] if header else []
     for name in sorted(values):
         v = values[name]
         lines.append(f"{name} {int(v) if float(v).is_integer() else repr(float(v))}")
-    data = ("\n".join(lines) + "\n").encode()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    atomic_write(path, ("\n".join(lines) + "\n").encode())
+
+
+def atomic_write(path: Path, data: bytes, mode: int = 0o644) -> None:
+    """Write ``data`` to ``path`` so that a crash at any moment leaves the old file or the
+    new one: a temporary file in the same directory, flushed and fsynced, renamed over the
+    old one, then the directory fsynced (so the rename itself survives a power cut)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
@@ -72,3 +79,24 @@ def save_param_file(path: Path, values: dict[str, float], header: str = "") -> N
         except OSError:
             pass
         raise
+
+
+def stale_temp_files(path: Path) -> list[Path]:
+    """Temporary files that :func:`atomic_write` left beside ``path`` when the process was
+    killed mid-write (the real file is intact; these can be deleted)."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return []
+    return sorted(path.parent.glob(f".{path.name}.*.tmp"))
+
+
+def remove_stale_temp_files(path: Path) -> int:
+    """Delete :func:`stale_temp_files`; returns how many were removed."""
+    n = 0
+    for p in stale_temp_files(path):
+        try:
+            p.unlink()
+            n += 1
+        except OSError:
+            pass
+    return n

@@ -18,9 +18,10 @@ import numpy as np
 
 from autopilot.messages import (BaroMeasurement, BatteryMeasurement, GpsMeasurement,
                                 ImuMeasurement, MagMeasurement)
-from sitl.protocol import (BATTERY_STATUS, HEARTBEAT, HIL_ACTUATOR_CONTROLS, HIL_GPS,
-                           HIL_SENSOR, HIL_STATE_QUATERNION, SENSOR_BARO, SENSOR_MAG,
-                           FastCodec, FrameParser, recv_spin)
+from sitl.protocol import (BATTERY_STATUS, CAMERA_STREAM_BITS, CAMERA_STREAMS_NAME, HEARTBEAT,
+                           HIL_ACTUATOR_CONTROLS, HIL_GPS, HIL_SENSOR, HIL_STATE_QUATERNION,
+                           NAMED_VALUE_INT, SENSOR_BARO, SENSOR_MAG, FastCodec, FrameParser,
+                           recv_spin)
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -101,6 +102,13 @@ class HilDecoder:
         truth, self._truth = self._truth, None
         return SensorCycle(t, imu, mag, baro, gps, bat, truth)
 
+    def camera_request_bytes(self, time_us: int, kinds) -> bytes:
+        """The flyer's camera stream choice, sent on this link before an actuator message so
+        the SITL applies it from the next output on (see :mod:`autopilot.camlink`)."""
+        mask = sum(CAMERA_STREAM_BITS[k] for k in kinds)
+        return self.codec.encode(NAMED_VALUE_INT, ((time_us // 1000) & 0xFFFFFFFF, mask,
+                                                   CAMERA_STREAMS_NAME))
+
     def actuator_bytes(self, time_us: int, motors, armed: bool) -> bytes:
         controls = [float(m) for m in motors] + [0.0] * (16 - len(motors))
         mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
@@ -130,6 +138,12 @@ class TcpSimLink:
                 return None
             self._pending.extend(self.decoder.feed(data))
         return self._pending.pop(0)
+
+    def send_camera_request(self, time_us: int, kinds) -> None:
+        try:
+            self.sock.sendall(self.decoder.camera_request_bytes(time_us, kinds))
+        except OSError:
+            pass
 
     def send_actuators(self, time_us: int, motors, armed: bool) -> None:
         try:

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.commander import (Commander, CommanderInputs, CommanderStatus, FlightMode,
-                                 LandDetector, Result)
+                                 LandDetector, Result, Severity)
+from autopilot.commander.result import status_text
 from autopilot.control.cascade import ControlCascade
 from autopilot.estimator import Estimator
 from autopilot.flightlog import LOG_RATE_HZ, FlightLog
@@ -27,7 +28,7 @@ from autopilot.messages import (ActuatorOutputs, AttitudeSetpoint, LandedState, 
                                 TrajectorySetpoint, VehicleEstimate)
 from autopilot.mission import Mission
 from autopilot.navigator import (Hold, Land, MissionRunner, NavContext, NavigatorSwitcher,
-                                 ReturnToLaunch, Takeoff)
+                                 NavProgress, ReturnToLaunch, Takeoff)
 from autopilot.navigator.base import NAV_RACER
 from autopilot.params import ParamStore, declare
 from autopilot.simlink import SensorCycle
@@ -67,6 +68,7 @@ class Autopilot:
         self.camera_models: dict = {}  # kind -> sitl.camera.CameraModel of that stream
         self._task = None
         self._task_mode: FlightMode | None = None
+        self._mission_start: NavProgress | None = None  # MISSION_SET_CURRENT before a start
         self._mode_entered_us = 0
         self._cycle = 0
         self._hover_ref = 0.5
@@ -84,8 +86,40 @@ class Autopilot:
 
     def set_mission(self, mission: Mission) -> None:
         self.mission = mission
+        self._mission_start = None
         if self._task_mode is FlightMode.AUTO_MISSION:
             self._task = None  # restart the mission task with the new items
+
+    def set_mission_item(self, index: int) -> Result:
+        """MISSION_SET_CURRENT: fly mission item ``index`` (a gate of the race, a waypoint of
+        a plain mission) next. In AUTO.MISSION the vehicle turns to it at once, keeping the
+        lap and the items reached so far; otherwise the next mission start begins there (at
+        lap 0). Never changes the mode."""
+        m = self.mission
+        n = len(m.race.gates) if m.race is not None else len(m.waypoints)
+        if not 0 <= int(index) < n:
+            return Result(False, f"Mission item {index} does not exist ({n} items)")
+        index = int(index)
+        flying = self._task_mode is FlightMode.AUTO_MISSION and self._task is not None
+        if m.race is not None:
+            p = self.racers.progress() if flying and self._task is self.racers else None
+            start = NavProgress(item_index=index) if p is None or p.finished else NavProgress(
+                item_index=index, lap=p.lap, laps=p.laps, items_per_lap=p.items_per_lap,
+                items_reached=p.items_reached, items_missed=p.items_missed)
+            if flying and self.racers.active is not None:
+                # the racer flying goes on from there (the switcher keeps it, and with it the
+                # camera streams it asked for)
+                self.racers.active.reset(self._now(), self.estimate, start)
+            else:
+                self.racers.reset(self._now(), self.estimate, start)
+        else:
+            old = self._task if flying and isinstance(self._task, MissionRunner) else None
+            reached = old.progress().items_reached if old is not None else ()
+            start = NavProgress(item_index=index, items_reached=reached)
+            if old is not None:
+                self._task = MissionRunner(old.cruise, start)
+        self._mission_start = None if flying else start
+        return Result(True, f"next mission item {index}")
 
     # ------------------------------------------------------------------ commands
     def arm(self) -> Result:
@@ -173,7 +207,10 @@ class Autopilot:
             self.last_truth = cycle.truth
         est = self.estimate = est_core.estimate()
 
-        if self._cycle % int(self.params[CTRL_POS_DIV]) == 0:
+        div = int(self.params[CTRL_POS_DIV])
+        if self._task is self.racers:  # a racer may ask to be run faster (the PPO racer)
+            div = min(div, self.racers.outer_div() or div)
+        if self._cycle % div == 0:
             self._outer_loop(now, est)
         self._cycle += 1
         armed = self.status is not None and self.status.armed
@@ -215,6 +252,11 @@ class Autopilot:
         if st.mode is not self._task_mode or self._task is None:
             self._enter_mode(now, est, st.mode)
         self.setpoint = self._navigate(now, est, st)
+        for text in self.racers.pop_notices():  # e.g. a NAV_RACER that is not available
+            m = status_text(now, Severity.WARNING, text)
+            self.messages.append(m)
+            if self.flight_log is not None:
+                self.flight_log.event(now / 1e6, "status", str(m))
 
     def _ground_idle_wanted(self) -> bool:
         """On the ground with nothing asking to climb: idle, level, no position control (so
@@ -293,10 +335,12 @@ class Autopilot:
         if mode is FlightMode.AUTO_TAKEOFF:
             self._task = Takeoff()
         elif mode is FlightMode.AUTO_MISSION and self.mission.race is not None:
-            self.racers.reset(now, est)
+            self.racers.reset(now, est, self._mission_start)
+            self._mission_start = None
             self._task = self.racers
         elif mode is FlightMode.AUTO_MISSION:
-            self._task = MissionRunner()
+            self._task = MissionRunner(progress=self._mission_start)
+            self._mission_start = None
         elif mode is FlightMode.AUTO_RTL:
             self._task = ReturnToLaunch()
         elif mode is FlightMode.AUTO_LAND:

@@ -71,6 +71,11 @@ HIL_ACTUATOR_CONTROLS = spec_for("MAVLink_hil_actuator_controls_message")
 HEARTBEAT = spec_for("MAVLink_heartbeat_message")
 BATTERY_STATUS = spec_for("MAVLink_battery_status_message")
 SYSTEM_TIME = spec_for("MAVLink_system_time_message")
+NAMED_VALUE_INT = spec_for("MAVLink_named_value_int_message")
+# The flyer's camera stream choice, in band on the simulator link (so it is ordered with the
+# actuator messages): NAMED_VALUE_INT named CAMERA_STREAMS_NAME, value a mask of these bits.
+CAMERA_STREAMS_NAME = b"CAM_STRM"
+CAMERA_STREAM_BITS = {"rgb": 1, "depth": 2}
 
 # HIL_SENSOR.fields_updated bits (MAVLink HIL_SENSOR_UPDATED_FLAGS).
 SENSOR_ACCEL = 0b111

@@ -15,10 +15,11 @@ connected, sim time stands still; a flyer may disconnect and reconnect at any ti
 
 Camera frames stamped ``t`` are written before the HIL_SENSOR stamped ``t``. A camera reader
 first receives one JSON line describing the streams (kinds, rates, sizes, field of view and
-mount); only while a reader is connected are frames rendered, and only those of the streams
-it asked for (a JSON line ``{"streams": ["rgb"]}`` from the reader; both until it asks). A
-request is read after each actuator message, so one sent before the flyer's answer takes
-effect from the next frame on, the same in every run.
+mount); only while a reader is connected are frames rendered, and only those of the chosen
+streams (both until a choice). The flyer chooses in band: a NAMED_VALUE_INT ``CAM_STRM``
+(mask: 1 rgb, 2 depth) before its actuator message applies from the next output on, the same
+in every run. Another reader may send a JSON line ``{"streams": ["rgb"]}`` on the camera
+socket instead (read after each actuator message, not ordered with the lockstep).
 """
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sitl.link import MAV_MODE_FLAG_SAFETY_ARMED, HilEncoder
-from sitl.protocol import HEARTBEAT, HIL_ACTUATOR_CONTROLS, FrameParser, recv_spin
+from sitl.protocol import (CAMERA_STREAM_BITS, CAMERA_STREAMS_NAME, HEARTBEAT,
+                           HIL_ACTUATOR_CONTROLS, NAMED_VALUE_INT, FrameParser, recv_spin)
 from sitl.sim import Simulation
 
 log = logging.getLogger("mavrace.sitl")
@@ -66,7 +68,7 @@ class SitlServer:
     def __init__(self, sim: Simulation, cfg: ServerConfig):
         self.sim, self.cfg = sim, cfg
         self.encoder = HilEncoder(sim.course.origin)
-        self.parser = FrameParser([HIL_ACTUATOR_CONTROLS, HEARTBEAT])
+        self.parser = FrameParser([HIL_ACTUATOR_CONTROLS, HEARTBEAT, NAMED_VALUE_INT])
         self.sel = selectors.DefaultSelector()
         self.sim_sock = _listen(cfg.host, cfg.sim_port)
         self.cam_sock = _listen(cfg.host, cfg.camera_port)
@@ -222,7 +224,10 @@ class SitlServer:
                 return None
             cmd = None
             for spec, _sys, _comp, values in self.parser.feed(data):
-                if spec is HIL_ACTUATOR_CONTROLS:
+                if spec is NAMED_VALUE_INT and values[2].rstrip(b"\x00") == CAMERA_STREAMS_NAME:
+                    self.camera_streams = frozenset(k for k, bit in CAMERA_STREAM_BITS.items()
+                                                    if values[1] & bit)
+                elif spec is HIL_ACTUATOR_CONTROLS:
                     controls, mode = values[2:18], values[18]
                     armed = bool(mode & MAV_MODE_FLAG_SAFETY_ARMED)
                     cmd = list(controls[:4]) if armed else [0.0, 0.0, 0.0, 0.0]

@@ -1,4 +1,7 @@
-"""The MAVLink endpoint against real clients: MAVSDK 4, pymavlink (fuzzing), over UDP.
+"""The MAVLink endpoint against real clients: MAVSDK 4 over UDP (health, parameters, flight).
+
+Hostile input is in test_mavlink_fuzz.py, the contract checks driven by pymavlink in
+test_mavlink_contract.py.
 
 One SITL and one autopilot process per module; the autopilot sends to free loopback ports
 where the clients listen (``udpin``), exactly as PX4 SITL does with 14540/14550.
@@ -6,26 +9,19 @@ where the clients listen (``udpin``), exactly as PX4 SITL does with 14540/14550.
 from __future__ import annotations
 
 import asyncio
-import os
-import random
-import socket
 import subprocess
 import sys
 import time
 
 import pytest
-from pymavlink.dialects.v20 import common as mavlink
 
-from mavsdk_helpers import connect, run, until
+from mavsdk_helpers import connect, free_udp_port, run, until
 from conftest import REPO, sitl_process, stop_process
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_udp_port = free_udp_port
 
 
 @pytest.fixture(scope="module")
@@ -117,75 +113,3 @@ def test_mavsdk_arm_takeoff_hold_land_disarm(vehicle):
             await m.__aexit__(None, None, None)
     _run(main(), 150.0)
     assert proc.poll() is None
-
-
-def _gcs_socket(port: int):
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", port))
-    s.settimeout(5.0)
-    return s
-
-
-def _recv_until(sock, parser, pred, timeout_s: float = 5.0):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        try:
-            data, addr = sock.recvfrom(65535)
-        except socket.timeout:
-            continue
-        for msg in parser.parse_buffer(data) or []:
-            if pred(msg):
-                return msg, addr
-    raise AssertionError("expected message did not arrive")
-
-
-def test_fuzz_keeps_autopilot_alive_and_answering_ping(vehicle):
-    proc, _, gcs, _ = vehicle
-    rng = random.Random(3)
-    sock = _gcs_socket(gcs)
-    parser = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
-    parser.robust_parsing = True
-    try:
-        hb, vehicle_addr = _recv_until(sock, parser, lambda m: m.get_type() == "HEARTBEAT")
-        assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
-        assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        enc = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
-        good = [enc.command_long_encode(1, 1, rng.randrange(65536), 0,
-                                        *(rng.uniform(-1e9, 1e9) for _ in range(7))).pack(enc),
-                enc.param_set_encode(1, 1, b"MIS_TAKEOFF_ALT", float("nan"),
-                                     mavlink.MAV_PARAM_TYPE_REAL32).pack(enc),
-                enc.param_request_read_encode(1, 1, b"", 32767).pack(enc),
-                enc.command_int_encode(1, 1, 6, 192, 0, 0, float("inf"), 0, 0, 0,
-                                       2 ** 31 - 1, -2 ** 31, float("nan")).pack(enc),
-                enc.file_transfer_protocol_encode(0, 1, 1, [255] * 251).pack(enc)]
-        for i in range(400):
-            kind = i % 4
-            if kind == 0:
-                data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
-            elif kind == 1:
-                data = bytearray(rng.choice(good))
-                for _ in range(rng.randrange(1, 6)):
-                    data[rng.randrange(len(data))] = rng.randrange(256)
-                data = bytes(data)
-            elif kind == 2:
-                data = rng.choice(good)[:rng.randrange(1, 20)]
-            else:
-                data = b"\xfd" + bytes([255]) + bytes(rng.randrange(256) for _ in range(20))
-            sock.sendto(data, vehicle_addr)
-        for g in good:
-            sock.sendto(g, vehicle_addr)
-        time.sleep(0.5)
-        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-        # UDP may drop a datagram, so ask up to three times, as a ground station would.
-        for attempt in range(3):
-            sock.sendto(enc.ping_encode(123456, 77, 0, 0).pack(enc), vehicle_addr)
-            try:
-                pong, _ = _recv_until(sock, parser,
-                                      lambda m: m.get_type() == "PING" and m.seq == 77, 3.0)
-                break
-            except AssertionError:
-                assert attempt < 2, "no PING reply after the fuzzing"
-        assert pong.time_usec == 123456 and pong.target_system == 200
-        assert proc.poll() is None
-    finally:
-        sock.close()

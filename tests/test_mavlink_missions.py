@@ -143,7 +143,10 @@ def test_out_of_order_and_repeated_items_re_request_the_expected_one():
     out = proto.handle("MISSION_ITEM_INT", items[0].int_fields(), 0.0, *GCS)  # a repeat
     assert out[0].fields["seq"] == 1
     other_type = {**items[1].int_fields(), "mission_type": FENCE}
-    assert proto.handle("MISSION_ITEM_INT", other_type, 0.0, *GCS) == []
+    out = proto.handle("MISSION_ITEM_INT", other_type, 0.0, *GCS)  # wrong list: re-request
+    assert names(out) == ["MISSION_REQUEST_INT"] and out[0].fields["seq"] == 1
+    out = proto.handle("MISSION_ITEM_INT", items[1].int_fields(), 0.0, 246, 1)  # another GCS
+    assert names(out) == ["MISSION_ACK"] and out[0].fields["type"] == mav.MAV_MISSION_DENIED
     proto.handle("MISSION_ITEM_INT", items[1].int_fields(), 0.0, *GCS)
     out = proto.handle("MISSION_ITEM_INT", items[2].int_fields(), 0.0, *GCS)
     assert out[-1].fields["type"] == mav.MAV_MISSION_ACCEPTED
@@ -151,6 +154,9 @@ def test_out_of_order_and_repeated_items_re_request_the_expected_one():
     # the ACK was lost and the client repeats the last item: the same ACK again
     out = proto.handle("MISSION_ITEM_INT", items[2].int_fields(), 1.0, *GCS)
     assert names(out) == ["MISSION_ACK"] and out[0].fields["type"] == mav.MAV_MISSION_ACCEPTED
+    out = proto.handle("MISSION_ITEM_INT", items[1].int_fields(), 1.0, *GCS)  # no upload now
+    assert names(out) == ["MISSION_ACK"]
+    assert out[0].fields["type"] == mav.MAV_MISSION_INVALID_SEQUENCE
 
 
 def test_count_zero_clears_and_too_many_is_no_space():

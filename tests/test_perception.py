@@ -140,9 +140,9 @@ def test_refiner_moves_a_wrong_map_entry_onto_the_seen_gate(godrones):
 
 # ----------------------------------------------------------------------- camera stream
 def test_camera_link_gets_only_the_requested_stream_in_lockstep():
-    """Against a real SITL: the description carries the camera model; nothing is rendered
-    before a request; after asking for rgb every due rgb frame comes before its HIL_SENSOR
-    and no depth frame comes at all."""
+    """Against a real SITL: the description carries the camera model; nothing reaches the
+    flyer before it asks; after it asks for rgb (in band, on the simulator link) every due
+    rgb frame comes with its HIL_SENSOR and no depth frame comes at all."""
     from autopilot.simlink import TcpSimLink
     with sitl_process("--course", "circle8", "--duration", "3") as (_proc, port):
         cam = CameraLink("127.0.0.1", port + 40, 10.0)
@@ -158,8 +158,9 @@ def test_camera_link_gets_only_the_requested_stream_in_lockstep():
                     break
                 frames = cam.frames_for(cycle.time_us)
                 got += [(f.kind, f.time_us, cycle.time_us) for f in frames]
-                if cycles == 50:
-                    cam.request(("rgb",))
+                kinds = cam.request(("rgb",) if cycles >= 50 else ())
+                if kinds is not None:  # in band, before the actuators
+                    link.send_camera_request(cycle.time_us, kinds)
                 link.send_actuators(cycle.time_us, [0.0] * 4, False)
                 cycles += 1
         finally:

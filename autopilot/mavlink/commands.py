@@ -3,8 +3,10 @@
 Pure: :class:`CommandHandler` turns one command into a :class:`CommandOutcome` (the MAV_RESULT,
 status texts, and the messages a REQUEST_MESSAGE asked for); the wall time for duplicate
 detection is an argument. Unused params arrive as NaN (PX4) or 0; both mean "not set".
-A retransmission (same sender, command and params within :data:`DUPLICATE_WINDOW_S`) is
-re-ACKed with the first result and not executed again.
+A retransmission of an accepted command (the same command and params as the sender's last
+one, within :data:`DUPLICATE_WINDOW_S`) is ACKed again and not executed again; a refused one
+is judged afresh (the state that refused it may have changed), and so is a command repeated
+after another one (set LOITER, set LAND, set LOITER: three requests).
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from autopilot.commander import FlightMode, Severity, UnknownModeError
 from missions.frames import geodetic_to_ned
 
 DUPLICATE_WINDOW_S = 1.0
+MAX_RECENT = 64  # senders whose last command is remembered for duplicate detection
 KILL_MAGIC = 21196
 
 ACCEPTED = mav.MAV_RESULT_ACCEPTED
@@ -83,23 +86,35 @@ class CommandHandler:
         self.ap = autopilot
         self._recent: dict = {}
         self.executed = 0
+        # MAV_CMD_DO_SET_MISSION_CURRENT: fn(param1, param2) -> (MAV_RESULT, reason, messages),
+        # set by the mission service; without it the command is UNSUPPORTED.
+        self.set_mission_current = None
 
     def handle(self, msg, now_s: float, request_message, set_interval) -> CommandOutcome:
         cmd = Command.from_message(msg)
-        self._recent = {k: v for k, v in self._recent.items()
-                        if now_s - v[0] < DUPLICATE_WINDOW_S}
-        prev = self._recent.get(cmd.key)
-        if prev is not None and cmd.command not in _ALWAYS_RUN:
-            return CommandOutcome(prev[1].result)
+        key, src = cmd.key, cmd.src
+        last = self._recent.get(src)
+        if (last is not None and last[0] == key and now_s - last[1] < DUPLICATE_WINDOW_S
+                and cmd.command not in _ALWAYS_RUN):
+            return CommandOutcome(last[2].result)  # a retransmission: ACK again, do not redo
         out = self._execute(cmd, request_message, set_interval)
         self.executed += 1
-        self._recent[cmd.key] = (now_s, out)
+        self._recent.pop(src, None)
+        if out.result == ACCEPTED:  # a refused command is judged afresh when it comes again
+            self._recent[src] = (key, now_s, out)
+            while len(self._recent) > MAX_RECENT:  # a flood of senders cannot grow it
+                del self._recent[next(iter(self._recent))]
         return out
 
     # ------------------------------------------------------------------ dispatch
     def _execute(self, c: Command, request_message, set_interval) -> CommandOutcome:
         ap = self.ap
         n = c.command
+        inf = [i for i, p in enumerate((c.p1, c.p2, c.p3, c.p4, c.p5, c.p6, c.p7), 1)
+               if math.isinf(p)]
+        if inf:  # NaN means "not set"; no command has a use for an infinite value
+            return CommandOutcome(DENIED, [(Severity.WARNING,
+                                            f"Command {n} denied: param{inf[0]} is infinite")])
         if n == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if c.p1 == 1.0:
                 return _from_result(ap.arm())
@@ -122,6 +137,9 @@ class CommandHandler:
             return _from_result(ap.set_mode(mode))
         if n == mav.MAV_CMD_MISSION_START:
             return _from_result(ap.set_mode(FlightMode.AUTO_MISSION))
+        if n == mav.MAV_CMD_DO_SET_MISSION_CURRENT and self.set_mission_current is not None:
+            result, why, msgs = self.set_mission_current(c.p1, c.p2)
+            return CommandOutcome(result, [(Severity.WARNING, why)] if why else [], list(msgs))
         if n == mav.MAV_CMD_DO_REPOSITION:
             return self._reposition(c)
         if n == mav.MAV_CMD_DO_CHANGE_SPEED:

@@ -18,7 +18,9 @@ Upload (ground station -> vehicle), as PX4 does it::
 ``count == 0`` clears the list; ``count`` above ``max_items`` (and 65535) answers NO_SPACE. An
 upload is atomic: the old list stays until the last item is in and ``on_upload`` accepted it.
 After the retries run out the upload is cancelled (MISSION_ACK OPERATION_CANCELLED).
-A repeat of the last item after the ACK (the ACK was lost) gets the same ACK again.
+A repeat of the last item after the ACK (the ACK was lost) gets the same ACK again; an item
+outside any upload gets MISSION_ACK INVALID_SEQUENCE, one from another ground station while an
+upload runs MISSION_ACK DENIED, so every refused request is answered.
 
 Download (vehicle -> ground station): MISSION_REQUEST_LIST -> MISSION_COUNT ->
 MISSION_REQUEST_INT / MISSION_REQUEST(seq) -> MISSION_ITEM_INT / MISSION_ITEM -> the client's
@@ -26,7 +28,8 @@ MISSION_ACK. A count of 0 is valid (the client requests nothing). The client dri
 retries; any in-range request is answered from the committed list.
 
 MISSION_CLEAR_ALL (one type, or MAV_MISSION_TYPE_ALL) -> MISSION_ACK. MISSION_SET_CURRENT(seq)
--> MISSION_CURRENT(seq) (out of range: MISSION_CURRENT unchanged plus a STATUSTEXT).
+-> MISSION_CURRENT(seq) (out of range, or refused by ``on_set_current``: MISSION_CURRENT
+unchanged plus a STATUSTEXT).
 
 Validation hook: ``on_upload(mission_type, items) -> int`` (a MAV_MISSION_RESULT; 0 accepts)
 is called with the complete list before it is committed (with ``()`` for a clear or a count
@@ -202,7 +205,8 @@ class MissionProtocol:
     """Mission, fence and rally lists plus the upload/download state machine of one link.
 
     ``on_upload(mission_type, items)`` validates a complete upload (see the module docstring);
-    ``on_set_current(seq)`` is told of an accepted MISSION_SET_CURRENT. ``items(t)`` returns
+    ``on_set_current(seq)`` is told of an in-range MISSION_SET_CURRENT before it takes
+    effect and may refuse it by raising :class:`MissionRejected`. ``items(t)`` returns
     the committed list of a type; ``current_seq`` the current mission item; ``mission_state``
     (a MISSION_STATE, set by the navigator's owner) goes into MISSION_CURRENT.
     """
@@ -351,10 +355,11 @@ class MissionProtocol:
             last = self._last_ack
             if last is not None and last[:3] == (partner, t, seq):
                 return [self._ack(partner, t, last[3])]  # our ACK was lost: say it again
-            return []
-        if partner != up.partner or t != up.mission_type:
-            return []
-        if seq != len(up.items):  # out of order, a repeat, or from the future
+            # no upload (never started, finished or cancelled): say so
+            return [self._ack(partner, t, mav.MAV_MISSION_INVALID_SEQUENCE)]
+        if partner != up.partner:
+            return [self._ack(partner, t, mav.MAV_MISSION_DENIED)]  # another GCS is uploading
+        if seq != len(up.items) or t != up.mission_type:  # out of order, a repeat, the future
             up.last_sent_s = now_s
             return [self._request(up)]
         try:
@@ -432,9 +437,13 @@ class MissionProtocol:
         if not 0 <= seq < len(self._lists[MISSION]):
             return [self._statustext(f"MISSION_SET_CURRENT: no item {seq}"),
                     self.mission_current()]
-        self.current_seq = seq
         if self.on_set_current is not None:
-            self.on_set_current(seq)
+            try:
+                self.on_set_current(seq)
+            except MissionRejected as e:
+                return [self._statustext(f"MISSION_SET_CURRENT {seq} refused: {e.reason}"),
+                        self.mission_current()]
+        self.current_seq = seq
         return [self.mission_current()]
 
     _HANDLERS = {

@@ -22,6 +22,11 @@ from autopilot.params import ParamError, ParamStore, declarations
 
 log = logging.getLogger("mavrace.mavlink")
 
+FTP_NAK = 129
+FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_OPEN_FILE_RO = 1, 2, 4
+FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
+FTP_PAYLOAD_LEN = 251
+
 INT_TYPES = {mav.MAV_PARAM_TYPE_UINT8, mav.MAV_PARAM_TYPE_INT8, mav.MAV_PARAM_TYPE_UINT16,
              mav.MAV_PARAM_TYPE_INT16, mav.MAV_PARAM_TYPE_UINT32, mav.MAV_PARAM_TYPE_INT32}
 SAVE_MIN_INTERVAL_S = 0.5
@@ -106,6 +111,17 @@ class ParamProtocol:
         self._dirty = True
         return [self.value_message(name)], []
 
+    def refuse(self, msg, code: int, with_value: bool = True) -> list:
+        """A PARAM_SET or PARAM_REQUEST_READ refused before it is looked at (e.g. unsigned
+        while signing is on): PARAM_ERROR ``code``, then, for a set of an existing name, the
+        unchanged PARAM_VALUE (``with_value``; never for a refused read)."""
+        name = _name(msg.param_id)
+        idx = self._index.get(name, -1)
+        out = [self._error(msg, name.encode()[:16], idx, code)]
+        if idx >= 0 and with_value:
+            out.append(self.value_message(name))
+        return out
+
     def _refuse(self, msg, name: str, why: str):
         out = [self._error(msg, name.encode(), self._index[name],
                            mav.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE), self.value_message(name)]
@@ -134,3 +150,19 @@ class ParamProtocol:
         self._last_save_s = now_s
         self.saves += 1
         return True
+
+
+def ftp_nak(payload) -> bytes | None:
+    """The FILE_TRANSFER_PROTOCOL payload that refuses the request in ``payload`` (None for a
+    payload too short to be one). MAVProxy asks for the parameter file over MAVLink FTP
+    first; a NAK makes it fall back to PARAM_REQUEST_LIST at once."""
+    payload = bytes(bytearray(payload))
+    if len(payload) < 12:
+        return None
+    seq, session, opcode = struct.unpack_from("<HBB", payload, 0)
+    if opcode in (FTP_TERMINATE_SESSION, FTP_RESET_SESSIONS, FTP_OPEN_FILE_RO):
+        err = FTP_ERR_FILE_NOT_FOUND  # nothing to open, nothing open; still a NAK
+    else:
+        err = FTP_ERR_UNKNOWN_COMMAND
+    reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_NAK, 1, opcode, 0, 0, 0)
+    return (reply + bytes([err])).ljust(FTP_PAYLOAD_LEN, b"\0")

@@ -41,6 +41,12 @@ Precision: x/y are int32 degE7 (about 1.1 cm); z and params are float32 (about 0
 500 m AMSL), so a round trip keeps lat/lon to 1e-7 deg, altitudes and sizes to 1 mm, yaw to
 1e-4 rad.
 
+Files: :func:`qgc_wpl` writes mission items as a QGroundControl ``QGC WPL 110`` waypoint file
+(what MAVProxy's ``wp load`` / ``wp save`` and QGroundControl's plain export read and write),
+:func:`items_from_qgc_wpl` reads one back; x/y are float degrees there, so a round trip
+through a file keeps positions to 1e-7 deg (MAVProxy truncates instead of rounding when it
+converts them back to degE7: about 1 cm).
+
 Errors are :class:`MissionEncodingError`, a :class:`~autopilot.mavlink.missions.MissionRejected`
 with the MAV_MISSION_RESULT for the MISSION_ACK, so the upload validator can simply call
 :func:`items_to_mission` / :func:`validate_fence_upload`.
@@ -301,3 +307,52 @@ def validate_fence_upload(fence_items, origin, home_ned_m) -> Fence | None:
             raise MissionEncodingError(mav.MAV_MISSION_ERROR,
                                        "geofence does not contain home")
     return fence
+
+
+# --------------------------------------------------------------------------- QGC WPL 110 files
+QGC_WPL_HEADER = "QGC WPL 110"
+
+
+def qgc_wpl(items) -> str:
+    """Mission items as a ``QGC WPL 110`` file: one tab-separated line per item,
+    ``seq current frame command param1..4 x y z autocontinue`` with x/y in degrees (global
+    frames) and NaN written as ``nan``."""
+    lines = [QGC_WPL_HEADER]
+    for it in items:
+        f = it.float_fields()
+        vals = [it.seq, it.current, it.frame, it.command, f["param1"], f["param2"],
+                f["param3"], f["param4"], f["x"], f["y"], f["z"], it.autocontinue]
+        lines.append("\t".join(_wpl_field(v) for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def _wpl_field(v) -> str:
+    if isinstance(v, int):
+        return str(v)
+    return "nan" if math.isnan(v) else f"{v:.10g}" if abs(v) < 1e4 else repr(float(v))
+
+
+def items_from_qgc_wpl(text: str, mission_type: int = MISSION) -> tuple[MissionItem, ...]:
+    """The items of a ``QGC WPL 110`` file (raises MissionEncodingError naming the line)."""
+    lines = [ln.strip() for ln in text.splitlines()]
+    if not lines or lines[0] != QGC_WPL_HEADER:
+        raise MissionEncodingError(mav.MAV_MISSION_ERROR,
+                                   f"not a {QGC_WPL_HEADER} file (first line {lines[:1]!r})")
+    out = []
+    for n, line in enumerate(lines[1:], 2):
+        if not line or line.startswith("#"):
+            continue
+        a = line.split()
+        if len(a) != 12:
+            raise MissionEncodingError(mav.MAV_MISSION_ERROR,
+                                       f"line {n}: 12 fields expected, got {len(a)}")
+        try:
+            fields = {"seq": int(a[0]), "current": int(a[1]), "frame": int(a[2]),
+                      "command": int(a[3]), "param1": float(a[4]), "param2": float(a[5]),
+                      "param3": float(a[6]), "param4": float(a[7]), "x": float(a[8]),
+                      "y": float(a[9]), "z": float(a[10]), "autocontinue": int(a[11]),
+                      "mission_type": mission_type}
+        except ValueError as e:
+            raise MissionEncodingError(mav.MAV_MISSION_ERROR, f"line {n}: {e}") from None
+        out.append(MissionItem.from_fields(fields, float_xy=True))
+    return tuple(out)

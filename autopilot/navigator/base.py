@@ -181,3 +181,4 @@ class NavigatorRegistry:
 
 REGISTRY = NavigatorRegistry()
 REGISTRY.register(WAYPOINT_RACER_ID, "waypoint", "autopilot.navigator.waypoint_racer:WaypointRacer")
+REGISTRY.register(1, "ppo", "autopilot.navigator.ppo_racer:PpoRacer")

@@ -122,7 +122,12 @@ class NavigatorSwitcher:
         elif wanted != self.requested_id:
             self.requested_id = wanted
             self._switch(now_us, est, ctx, wanted)
-        sp = self.active.update(now_us, est, ctx)
+        try:
+            sp = self.active.update(now_us, est, ctx)
+        except Exception as e:  # noqa: BLE001 - a failing racer must not take the vehicle down
+            if self.active_id == self.registry.fallback_id:
+                raise
+            sp = self._fall_back(now_us, est, ctx, e)
         if self._old is None:
             return sp
         x = (now_us - self._blend_t0_us) * 1e-6 / self._blend_s if self._blend_s > 0 else 1.0
@@ -142,6 +147,25 @@ class NavigatorSwitcher:
                                                     smoothstep(x)))
 
     # ----------------------------------------------------------------- internals
+    def _fall_back(self, now_us: int, est: VehicleEstimate, ctx: NavContext,
+                   error: Exception) -> Setpoint:
+        """The active racer failed: the fallback racer takes over its progress at once."""
+        name = self.active.name
+        text = f"{name} racer cannot fly this race ({error}); flying the " \
+               f"{self.registry.ids()[self.registry.fallback_id]} racer"
+        log.warning(text)
+        self._notices.append(text)
+        progress = self.active.progress()
+        new = self.registry.instantiate(self.registry.fallback_id)
+        new.reset(now_us, est, progress if progress.items_per_lap else None)
+        self._old = None
+        self.active, self.active_id = new, self.registry.fallback_id
+        return new.update(now_us, est, ctx)
+
+    def outer_div(self) -> int | None:
+        """The sensor cycles between updates the active racer wants (None: CTRL_POS_DIV)."""
+        return getattr(self.active, "outer_div", None) if self.active is not None else None
+
     def _create(self, wanted: int) -> tuple[int, Navigator]:
         got, warning = self.registry.resolve(wanted)
         if warning:
