@@ -83,6 +83,7 @@ def test_tiny_tuning_run_resumes_exactly(tmp_path):
     """Two generations of two genes on circle4 in one go, and the same as one generation
     then a resume from the checkpoint: identical history and winner."""
     cfg = TuneConfig(course="circle4", generations=2, max_evaluations=4, workers=2,
+                     seeds_per_gene=1,
                      ga=GaConfig(population=2, parents=1, mutations=2))
     full = tune(cfg)
     assert full["evaluations"] == 4 and full["generations"] == 2

@@ -24,7 +24,8 @@ negative to non-negative) within ``max(w, h) / 2 + PASS_WINDOW_M`` of the mapped
 comes within the section's acceptance distance ``acc_dist`` of the centre. A vehicle that has
 reached the end of the section beyond the plane without either (the map was far off) moves on
 and lists the gate in ``items_missed``. After the last gate of the last lap the racer is
-finished: it brakes along its direction of travel at the last section's ``acc_max`` and holds
+finished: it brakes along its direction of travel at the last section's ``acc_max`` (at least
+``FINISH_BRAKE_MPS2``) and holds
 where it stopped, facing the way it flew (the commander lands it).
 
 Sections (the vel / acc / dist triple per gate that the genetic algorithm of seeds 000 and 001
@@ -93,6 +94,7 @@ RACE_FF_LEAD = declare("RACE_FF_LEAD", 0.2, unit="s", min=0.0, max=0.5,
 RACE_FF_GAIN = declare("RACE_FF_GAIN", 1.1, min=0.5, max=2.0,
                        description="Gain on the centripetal acceleration fed forward")
 
+FINISH_BRAKE_MPS2 = 6.0  # after the last gate: brake at least this hard (stay in the fence)
 REPLAN_M = 0.05  # the gate's refined centre moved this far: the section is re-planned
 REPLAN_MIN_LEFT_M = 1.0  # ... unless the vehicle is this close to its end
 PASS_WINDOW_M = 2.0  # a plane crossing this far beyond the mapped opening still counts
@@ -398,11 +400,13 @@ class WaypointRacer(Navigator):
                 speed = float(np.linalg.norm(v))
                 start = p
                 direction = _unit(v) if speed > 1e-3 else np.array([1.0, 0.0, 0.0])
-            dist = speed * speed / (2 * sec.acc_max_mps2) + 0.01
+            brake = max(sec.acc_max_mps2, FINISH_BRAKE_MPS2)
+            dist = speed * speed / (2 * brake) + 0.01
             self._brake = PathFollower(SampledPath.line(start, start + dist * direction),
-                                       max(speed, 0.1), sec.acc_max_mps2, 0.0, speed)
+                                       max(speed, 0.1), brake, 0.0, speed)
         out = self._brake.update(p, dt_s)
         return Setpoint(trajectory=TrajectorySetpoint(
             position_ned_m=out.position_ned_m, velocity_ned_mps=out.velocity_ned_mps,
             acceleration_ned_mps2=out.acceleration_ned_mps2, yaw_rad=self._yaw,
-            max_speed_mps=sec.vel_max_mps, max_accel_mps2=sec.acc_max_mps2))
+            max_speed_mps=sec.vel_max_mps,
+            max_accel_mps2=max(sec.acc_max_mps2, FINISH_BRAKE_MPS2)))

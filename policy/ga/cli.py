@@ -28,11 +28,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--airframe", default="racer5")
     p.add_argument("--nav", type=int, default=0, help="NAV_RACER of the racer (0 waypoint)")
     p.add_argument("--generations", type=int, default=1000)
-    p.add_argument("--max-evaluations", type=int, default=2500)
+    p.add_argument("--max-evaluations", type=int, default=2500, help="races, all seeds")
     p.add_argument("--population", type=int, default=25)
     p.add_argument("--parents", type=int, default=4)
     p.add_argument("--mutations", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds-per-gene", type=int, default=3,
+                   help="races per gene on seeds SEED.., the worst counts (default 3)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--backend", choices=("process", "ray"), default="process")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (ray only)")
@@ -43,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params-out", type=Path, default=None,
                    help="the winner as a NAME VALUE parameter file")
     p.add_argument("--validate-seeds", type=int, default=0,
-                   help="fly the winner and the untuned racer on seeds 1..N")
+                   help="fly the winner and the untuned racer on seeds 100..99+N")
     return p
 
 
@@ -55,9 +57,10 @@ def validate(course: str, airframe: str, nav: int, params: dict, seeds: int,
              workers: int) -> dict:
     from autopilot.evaluate import run_one
     out = {}
+    first = 100  # seeds the tuning never saw
     with ProcessPoolExecutor(max_workers=workers) as pool:
         for label, ov in (("untuned", {}), ("tuned", params)):
-            rows = list(pool.map(run_one, [course] * seeds, range(1, seeds + 1),
+            rows = list(pool.map(run_one, [course] * seeds, range(first, first + seeds),
                                  [airframe] * seeds, [nav] * seeds, [ov] * seeds))
             ok = [r for r in rows if r["completed"] and not r["collisions"]]
             out[label] = {"clean": len(ok), "runs": seeds,
@@ -93,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             raise TuneError(str(e)) from None
         cfg = TuneConfig(course=args.course, airframe=args.airframe, nav=args.nav,
                          generations=args.generations, max_evaluations=args.max_evaluations,
-                         seed=args.seed, workers=args.workers, backend=args.backend,
+                         seed=args.seed, seeds_per_gene=args.seeds_per_gene,
+                         workers=args.workers, backend=args.backend,
                          ray_address=args.ray_address,
                          ga=GaConfig(args.population, args.parents, args.mutations))
         n = len(course.gates)
@@ -130,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{_fmt(ib if ib and ib < 1000 else None)} | {_fmt(fb)} | "
           f"{'-' if cut is None else f'{cut:.0f} %'} |")
     for label, v in report.get("validation", {}).items():
-        print(f"{label}: {v['clean']}/{v['runs']} clean races on seeds 1-{v['runs']}, mean "
+        print(f"{label}: {v['clean']}/{v['runs']} clean races on seeds 100-{99 + v['runs']}, mean "
               f"race time {_fmt(v['mean_race_s'])} s")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))

@@ -2,8 +2,10 @@
 
 A race stops as soon as it cannot beat the best time so far (seed 000: "terminated when the
 travel time exceeds the shortest travel time"), as soon as it collides, and at its finish
-line (no landing). Every race of a tuning run has the same simulator seed, so a gene's time is
-a function of the gene alone; the winner is then validated on other seeds.
+line (no landing). A gene is flown on ``seeds_per_gene`` simulator seeds (the same for every
+gene: its fitness is a function of the gene alone) and scores its worst race: on one seed
+the GA finds genes that clip a gate frame under other sensor noise (figure8: a winner on
+seed 0 was clean on 4 of 10 other seeds). The winner is then validated on other seeds.
 
 Backends: ``process`` (default), a local :class:`concurrent.futures.ProcessPoolExecutor`;
 ``ray``, one Ray task per race on a local Ray instance or on a cluster at ``ray_address``, for
@@ -41,7 +43,8 @@ class TuneConfig:
     nav: int = 0  # NAV_RACER of the racer tuned (0 waypoint, 3 vision)
     generations: int = 100
     max_evaluations: int = 2500
-    seed: int = 0  # simulator seed of every race; the GA's RNG seed too
+    seed: int = 0  # first simulator seed of every gene's races; the GA's RNG seed too
+    seeds_per_gene: int = 3  # races per gene, seeds seed .. seed + k - 1; worst one counts
     workers: int = 2
     backend: str = "process"  # or "ray"
     ray_address: str | None = None
@@ -60,10 +63,24 @@ def gene_params(gene: np.ndarray) -> dict[str, float]:
     return out
 
 
-def race_gene(course: str, airframe: str, nav: int, gene: list[float], seed: int,
+def race_gene(course: str, airframe: str, nav: int, gene: list[float], seeds: list[int],
               limit_s: float | None) -> dict:
-    """Fly one race with ``gene``; stop past ``limit_s`` of race time, at a collision, or
-    at the finish. Runs in a worker process."""
+    """Fly ``gene`` on each seed in turn, stopping a race past ``limit_s`` of race time, at a
+    collision, or at the finish; the first failure ends the gene. Its fitness is its worst
+    race's. Runs in a worker process."""
+    worst = None
+    for seed in seeds:
+        r = _race_once(course, airframe, nav, gene, seed, limit_s)
+        if worst is None or r["fitness"] > worst["fitness"]:
+            worst = r
+        if r["fitness"] >= 1000.0:
+            break
+    worst["races"] = seeds.index(seed) + 1
+    return worst
+
+
+def _race_once(course: str, airframe: str, nav: int, gene: list[float], seed: int,
+               limit_s: float | None) -> dict:
     from autopilot.control.airframes import airframe_params
     from autopilot.params import ParamStore
     from autopilot.runner import fly_race
@@ -166,13 +183,14 @@ def tune(cfg: TuneConfig, checkpoint: Path | None = None, resume: bool = False,
     t0 = time.perf_counter() - (history[-1]["wall_s"] if history else 0.0)
     try:
         for gen in range(gen0, cfg.generations):
-            if evaluations + len(genes) > cfg.max_evaluations:
+            if evaluations + len(genes) * cfg.seeds_per_gene > cfg.max_evaluations:
                 break
             limit = best["fitness"] if math.isfinite(best["fitness"]) and \
                 best["fitness"] < 1000 else None
+            seeds = list(range(cfg.seed, cfg.seed + cfg.seeds_per_gene))
             results = backend.map([(cfg.course, cfg.airframe, cfg.nav, list(map(float, g)),
-                                    cfg.seed, limit) for g in genes])
-            evaluations += len(genes)
+                                    seeds, limit) for g in genes])
+            evaluations += sum(r["races"] for r in results)
             fit = np.array([r["fitness"] for r in results])
             i = int(np.argmin(fit))
             if fit[i] < best["fitness"]:
