@@ -124,6 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name in ("train", "eval"):
         sub.add_parser(name, help=f"policy {name}ing (policy/cli.py), arguments passed on",
                        add_help=False)
+    sub.add_parser("tune", help="tune a racer: 'tune ga ...' runs the genetic algorithm "
+                                "(policy/ga/cli.py), arguments passed on", add_help=False)
     return p
 
 
@@ -166,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("train", "eval"):
         return _forward_policy(argv)
+    if argv and argv[0] == "tune":
+        return _forward_tune(argv[1:])
     args = build_parser().parse_args(argv)
     old = {s: signal.signal(s, _interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -216,6 +220,16 @@ def _forward_policy(argv: list[str]) -> int:
         return EXIT_FAIL
     from policy.cli import main as policy_main
     return int(policy_main(argv) or 0)
+
+
+def _forward_tune(argv: list[str]) -> int:
+    """``mavrace tune ga ...`` -> ``policy.ga.cli.main([...])``."""
+    if not argv or argv[0] != "ga":
+        print("mavrace tune: the tuner to run is 'ga' (mavrace tune ga --help)",
+              file=sys.stderr)
+        return EXIT_INPUT
+    from policy.ga.cli import main as ga_main
+    return int(ga_main(argv[1:]) or 0)
 
 
 if __name__ == "__main__":

@@ -113,3 +113,12 @@ def test_cli_reports_bad_input_without_traceback(tmp_path):
                         "--resume", "--checkpoint", str(bad)],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "circle4" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_mavrace_tune_forwards_to_the_ga():
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "tune", "ga", "--course", "nowhere"],
+                       cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "nowhere" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "gcs.cli", "tune", "pso"],
+                       cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "'ga'" in r.stderr
