@@ -45,14 +45,10 @@ def sitl_process(*args: str, log_dir: Path | None = None):
 
 
 def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
-    """SIGTERM, then SIGKILL if it has not exited within ``timeout_s``."""
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    """SIGTERM, then SIGKILL if it has not exited within ``timeout_s`` (the ground
+    station's own teardown)."""
+    from gcs.stack import stop_process as stop
+    stop(proc, timeout_s)
 
 
 def read_json_lines(sock: socket.socket, until_event: str, timeout_s: float = 30.0) -> list[dict]:
