@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import sys
 
-from bench import bench_camera, bench_jsbsim, bench_lockstep
+from bench import bench_camera, bench_jsbsim, bench_lockstep, bench_policy_env
 
 
 def main() -> int:
-    for mod in (bench_jsbsim, bench_lockstep, bench_camera):
+    for mod in (bench_jsbsim, bench_lockstep, bench_camera, bench_policy_env):
         sys.argv = [mod.__name__]
         print(f"== {mod.__name__}", flush=True)
         mod.main()
