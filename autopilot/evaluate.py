@@ -28,13 +28,17 @@ class _EstimatorErrors:
     def __init__(self):
         self.sq_h = self.sq_z = self.sq_v = self.sq_att = 0.0
         self.n = 0
+        self._prev = None  # the truth at the time of the latest estimate
 
     def __call__(self, runner) -> None:
+        # After a step the simulator has advanced one physics step past the sensor sample
+        # the estimate is for: compare with the state at that sample (a 4 ms skew is 0.6 deg
+        # of attitude at 2.5 rad/s).
+        st, self._prev = self._prev, runner.sim.state
         ref = runner.sim.referee
-        if not ref.started or ref.result().finished:
-            return
         est = runner.autopilot.estimate
-        st = runner.sim.state
+        if st is None or est is None or not ref.started or ref.result().finished:
+            return
         d = est.position_ned_m - st.position_ned_m
         dv = est.velocity_ned_mps - st.velocity_ned_mps
         # Attitude error angle: 2 * acos(|<q_est, q_true>|).

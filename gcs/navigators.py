@@ -12,9 +12,10 @@ from autopilot.navigator import NAV_RACER, REGISTRY
 from gcs.link import Vehicle
 from gcs.params import get, set_value
 
-# Best first: what `mavrace demo` flies. A learned racer joins this list once it beats the
-# waypoint racer on the race courses (docs/results.md).
-DEMO_PREFERENCE = ("waypoint",)
+# Best first: what `mavrace demo` flies (circle8). The PPO racer beats the waypoint racer
+# there: 20 of 20 clean through the autopilot and SITL, 6.25 s against 16.27 s
+# (docs/results.md).
+DEMO_PREFERENCE = ("ppo", "waypoint")
 
 
 class NavigatorNameError(ValueError):

@@ -221,6 +221,8 @@ async def _fly_connected(v: Vehicle, opts: RaceOptions, url: str, course: Course
                     keywords=("mission", "mode"))
     display.phase("racing")
     ok, reason, samples = await _watch(v, listener, display, opts.race_timeout_s, stack)
+    if ok:
+        await _settle(v, SETTLE_TIMEOUT_S)
     display.phase(f"{reason}; landing")
     await _land(v, opts.land_timeout_s)
     display.phase("landed and disarmed")
@@ -313,6 +315,21 @@ async def _watch(v: Vehicle, listener: RefereeListener, display: ProgressDisplay
         if now > deadline:
             return False, f"the race did not finish within {timeout_s:g} s", samples
         await asyncio.sleep(0.02)
+
+
+SETTLE_TIMEOUT_S = 10.0  # longest wait, after the finish, for the racer to stop
+
+
+async def _settle(v: Vehicle, timeout_s: float) -> None:
+    """After the finish, while the vehicle is still in its mission, wait for the mission to
+    complete: a racer that crosses the line at speed (the PPO racer) completes it only once it
+    has braked to a stop, and a landing started at 20 m/s would overshoot by 15 m or more."""
+    tel, mr = v.telemetry, v.mission_raw
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if (await tel.flight_mode()).name != "MISSION" or await mr.is_mission_finished():
+            return
+        await asyncio.sleep(0.05)
 
 
 async def _land(v: Vehicle, timeout_s: float) -> None:

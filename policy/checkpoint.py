@@ -101,7 +101,8 @@ def env_config_from_meta(env: dict[str, Any]) -> EnvConfig:
                      obs=spec_from_dict(ObsSpec, env["obs"]),
                      action=spec_from_dict(ActionSpec, env["action"]),
                      reward=RewardSpec(**env["reward"]), init=_init_spec(env["init"]),
-                     randomization=Randomization(**env["randomization"]))
+                     randomization=Randomization(**{"obs_pos_bias_m": 0.0, "obs_vel_noise_mps": 0.0,
+                                                    **env["randomization"]}))
 
 
 def load_checkpoint(path: str | Path) -> Policy:

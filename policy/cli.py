@@ -5,6 +5,7 @@
     train ppo --course FILE [--time-budget-s S] [--seed N] [--save FILE] [...every Args field]
     eval ppo --course FILE [--checkpoint FILE] [--episodes 1000] [--json FILE]
     eval ppo --matrix --checkpoints A.pt B.pt --courses c1 c2 [--episodes N] [--json FILE]
+    eval ppo --course FILE --sitl [--episodes 20] [--workers N] [--json FILE]
     sysid [--airframe racer5] [--seconds 120] [--out FILE]
 
 Also runnable as ``python -m policy.cli ...``. Errors in the input print one line and exit
@@ -149,7 +150,32 @@ def _eval_parser() -> argparse.ArgumentParser:
                     help="generalization matrix: every --checkpoints on every --courses")
     ap.add_argument("--checkpoints", nargs="+", type=Path, default=[])
     ap.add_argument("--courses", nargs="+", default=[])
+    ap.add_argument("--sitl", action="store_true",
+                    help="race through the real autopilot and JSBSim SITL instead (in process, "
+                         "seeds 0 .. episodes-1; use --episodes 20)")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="--sitl: races flown at the same time (process pool)")
     return ap
+
+
+def eval_ppo_sitl(ns) -> dict:
+    """``--sitl``: the PPO racer in the autopilot, the policy's course, judged by the referee."""
+    from policy import sitl_races
+    if ns.matrix:
+        raise UsageError("--sitl flies the autopilot's PPO racer, which picks the policy "
+                         "trained on the race's gates: no --matrix")
+    if not ns.course:
+        raise UsageError("--course is required")
+    course = load_course(ns.course)
+    if ns.checkpoint is not None:
+        load_checkpoint(ns.checkpoint)  # a clear error before any race
+    print(f"{course.name}: {ns.episodes} races through the autopilot and SITL "
+          f"({ns.workers} at a time)...", file=sys.stderr)
+    rows = sitl_races.run([str(ns.course)], ns.episodes, max(1, ns.workers), ns.checkpoint)
+    out = sitl_races.summarize(rows)
+    out["mode"] = "sitl"
+    print(sitl_races.table([out]))
+    return out
 
 
 def _evaluate_one(checkpoint: Path, course_name: str, ns) -> dict:
@@ -172,7 +198,9 @@ def eval_ppo(argv: list[str]) -> int:
     ns = _eval_parser().parse_args(argv)
     if ns.episodes < 1:
         raise UsageError("--episodes must be at least 1")
-    if ns.matrix:
+    if ns.sitl:
+        out = eval_ppo_sitl(ns)
+    elif ns.matrix:
         if not ns.checkpoints or not ns.courses:
             raise UsageError("--matrix needs --checkpoints and --courses")
         results = [_evaluate_one(c, name, ns) for c in ns.checkpoints for name in ns.courses]

@@ -5,13 +5,14 @@ way a learned policy will fly it: body-rate and collective-thrust commands throu
 autopilot's own rate controller and mixer (:mod:`autopilot.control.rate`,
 :mod:`autopilot.control.mixer`), control at 250 Hz on 500 Hz physics, all on ground truth.
 An excitation pilot (:class:`ExcitationPilot`) mixes random velocity targets (which tilt the
-vehicle up to 60 deg and reach 25 m/s), random yaw rates, thrust pulses, full-thrust bursts
-and short rate steps, far above the ground. From the log, least squares and small grid searches fit
+vehicle up to 60 deg), random yaw rates, thrust pulses, full-thrust bursts of up to 0.8 s
+(fast climbs and dives, so that air flows through the rotors at up to ~28 m/s) and short
+rate steps, far above the ground. From the log, least squares and small grid searches fit
 (the model is documented in :mod:`policy.env.params`):
 
 1. the rate loop, per axis: the second-order response (wn, zeta) from rate setpoint to rate;
 2. the drag d1, d2 by least squares on the accelerometer's body x and y specific force
-   (no thrust there), then the rotor-speed lag tau (grid) and, for each tau, a1, a2, b by
+   (no thrust there), then the rotor-speed lag tau (grid) and, for each tau, a1 .. e by
    least squares on the body z specific force less that drag;
 3. the mass: the engines' summed thrust (what a thrust stand reports) against the
    accelerometer's thrust part;
@@ -70,16 +71,16 @@ class ExcitationPilot:
     def _new_segment(self, t: float, p: np.ndarray) -> None:
         rng = self.rng
         kind = rng.uniform()
-        self.rate_mode = kind < 0.4
+        self.rate_mode = kind < 0.45
         if kind < 0.3:  # a rate step
             self.seg_end = t + rng.uniform(0.06, 0.22)
             self.rates = (rng.uniform(-8, 8), rng.uniform(-8, 8), rng.uniform(-4, 4))
             self.thrust = rng.uniform(0.1, 0.8)
             return
-        if self.rate_mode:  # a thrust burst, up to full thrust, holding the attitude
-            self.seg_end = t + rng.uniform(0.1, 0.35)
+        if self.rate_mode:  # a thrust burst, up to full thrust, holding the attitude: fast
+            self.seg_end = t + rng.uniform(0.1, 0.8)  # climbs give the rotors high inflow
             self.rates = (0.0, 0.0, 0.0)
-            self.thrust = rng.uniform(0.5, 1.0)
+            self.thrust = rng.uniform(0.4, 1.0)
             return
         self.seg_end = t + rng.uniform(0.3, 1.0)
         d = rng.normal(size=3)
@@ -253,18 +254,21 @@ def rotor_speed_lag(thrust_frac: np.ndarray, tau_s: float, dt_s: float) -> np.nd
 
 
 def fit_thrust(log: FlightLog, d1: float, d2: float) -> dict:
-    """Grid over the rotor-speed lag tau; at each, a1, a2, b by least squares on the body z
+    """Grid over the rotor-speed lag tau; at each, a1, a2, b, b3, c, e by least squares on the body z
     specific force less the fitted drag, with ``thr = s^2`` for the lagged rotor speed s of
     every motor (the mixer's per-motor thrust fractions). Returns the best fit and its RMSE."""
     v_b = _body(log, log.vel)
     speed = np.linalg.norm(log.vel, axis=1)
     v_ax = -v_b[:, 2]
+    v_ip = np.hypot(v_b[:, 0], v_b[:, 1])
     y = log.spec_force[:, 2] + (d1 + d2 * speed) * v_b[:, 2]  # thrust part only
     best = None
     for tau in np.linspace(0.005, 0.06, 56):
         s = rotor_speed_lag(log.motor_thrust, float(tau), log.dt_s)  # (K, 4)
         t = s * s
-        a = np.stack([-t.mean(axis=1), -(t * t).mean(axis=1), v_ax * s.mean(axis=1)], axis=1)
+        a = np.stack([-t.mean(axis=1), -(t * t).mean(axis=1), v_ax * s.mean(axis=1),
+                      v_ax * (t * s).mean(axis=1), v_ax * np.abs(v_ax),
+                      -v_ip * s.mean(axis=1)], axis=1)
         coef, *_ = np.linalg.lstsq(a, y, rcond=None)
         rmse = float(np.sqrt(((a @ coef - y) ** 2).mean()))
         if best is None or rmse < best["rmse"]:
@@ -305,7 +309,7 @@ def identify(airframe_name: str = "racer5", seconds: float = 120.0,
     wn, zeta, rate_rmse = fit_rate_loop(log)
     d1, d2, drag_rmse = fit_drag(log)
     th = fit_thrust(log, d1, d2)
-    a1, a2, b = (float(x) for x in th["coef"])
+    a1, a2, b, b3, c, e = (float(x) for x in th["coef"])
     mass = fit_mass(log, d1, d2)
     k_t, c_t, torque_rmse = fit_torque(log, th["tau"])
     airframe = load_airframe(airframe_name)
@@ -314,7 +318,8 @@ def identify(airframe_name: str = "racer5", seconds: float = 120.0,
                                         -1, 1)))
     params = QuadParams(
         airframe=airframe_name, mass_kg=mass, gravity_mps2=GRAVITY_MPS2,
-        thrust_lin_mps2=a1, thrust_quad_mps2=a2, thrust_inflow_per_s=b,
+        thrust_lin_mps2=a1, thrust_quad_mps2=a2, thrust_inflow_per_s=b, thrust_inflow2_per_m=c,
+        thrust_inflow3_per_s=b3, thrust_translift_per_s=e,
         thrust_tau_s=th["tau"], rate_wn_radps=tuple(wn), rate_zeta=tuple(zeta),
         drag_lin_per_s=d1, drag_quad_per_m=d2, torque_gain_radps2=tuple(k_t),
         rate_damping_per_s=tuple(c_t), collision_radius_m=airframe.collision_radius_m,
@@ -394,7 +399,9 @@ def main(argv: list[str] | None = None) -> int:
           f"(max {f['max_speed_mps']:.1f} m/s, tilt {f['max_tilt_deg']:.0f} deg) -> {out}")
     print(f"  mass {params.mass_kg:.3f} kg, static thrust {params.thrust_max_n:.1f} N "
           f"(a1 {params.thrust_lin_mps2:.2f}, a2 {params.thrust_quad_mps2:.2f} m/s^2), "
-          f"inflow b {params.thrust_inflow_per_s:.3f} 1/s, hover thrust "
+          f"inflow b {params.thrust_inflow_per_s:.3f}, b3 {params.thrust_inflow3_per_s:.3f} 1/s, "
+          f"c {params.thrust_inflow2_per_m:.4f} 1/m, e {params.thrust_translift_per_s:.3f} 1/s, "
+          f"hover thrust "
           f"{params.hover_thrust_norm:.3f}")
     print(f"  thrust lag {params.thrust_tau_s * 1e3:.1f} ms; drag d1 {params.drag_lin_per_s:.4f} "
           f"1/s, d2 {params.drag_quad_per_m:.4f} 1/m; specific force rmse "

@@ -94,19 +94,20 @@ def test_log_list_and_plot(circle8_race, tmp_path):
     assert r.returncode == 1 and "no flight.csv" in r.stderr
 
 
-def test_demo_runs_the_default_race_and_repeats_the_verdict(circle8_race, tmp_path):
-    """``mavrace demo``: circle8, the best navigator, report and plot, exit 0. It is the same
-    race as ``race circle8 --seed 0``, so the referee's verdict matches; lap times agree to a
-    fraction of a second (the ground station's commands reach the lockstep at wall-clock
-    moments, so take-off and start shift by a few simulation steps)."""
+def test_demo_races_the_ppo_policy_faster_than_the_waypoint_racer(circle8_race, tmp_path):
+    """``mavrace demo``: circle8 with the best navigator (the PPO racer), report and plot,
+    exit 0; the same course as ``race circle8 --seed 0 --nav waypoint``, all gates, no
+    collision, in well under the waypoint racer's lap time (6.2 s against 16.3 s)."""
     r = mavrace("demo", "--log-dir", str(tmp_path))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "mavrace demo: racing circle8 with the waypoint navigator" in r.stdout
+    assert "mavrace demo: racing circle8 with the ppo navigator" in r.stdout
     report = re.search(r"^report: (.+)$", r.stdout, re.M).group(1)
     plot = re.search(r"^plot:   (.+)$", r.stdout, re.M).group(1)
     assert open(plot, "rb").read(8) == PNG
     demo = json.loads(open(report).read())
     race = json.loads(circle8_race[1].read_text())
-    for k in ("completed", "gates_passed", "gates_missed", "collisions", "gates_total"):
-        assert demo[k] == race[k], k
-    assert demo["lap_times_s"] == pytest.approx(race["lap_times_s"], abs=0.5)
+    assert demo["navigator"] == "ppo" and demo["completed"] is True
+    assert demo["gates_passed"] == demo["gates_total"] == race["gates_total"] == 8
+    assert demo["collisions"] == 0 and demo["gates_missed"] == 0
+    assert demo["race_time_s"] < 0.6 * race["race_time_s"], (demo["race_time_s"],
+                                                             race["race_time_s"])

@@ -312,8 +312,8 @@ def test_yaw_faces_the_direction_of_travel():
 def test_registry_knows_the_waypoint_racer_and_falls_back(caplog):
     assert REGISTRY.ids()[0] == "waypoint" and REGISTRY.id_of("waypoint") == 0
     assert REGISTRY.resolve(0) == (0, None)
-    got, warning = REGISTRY.resolve(3)
-    assert got == 0 and "NAV_RACER 3" in warning
+    got, warning = REGISTRY.resolve(9)  # not registered (3 is the vision racer)
+    assert got == 0 and "NAV_RACER 9" in warning
     with caplog.at_level(logging.WARNING, logger="mavrace.navigator"):
         nav = REGISTRY.create(7)
     assert isinstance(nav, WaypointRacer) and "NAV_RACER 7" in caplog.text
@@ -412,11 +412,11 @@ def test_switch_to_an_unknown_racer_keeps_flying_and_warns():
     sw.reset(0, estimate([0, 0, -2]))
     sw.update(0, estimate([0, 0, -2]), ctx)
     first = sw.active
-    ctx.params.set("NAV_RACER", 3)  # vision: not there yet
+    ctx.params.set("NAV_RACER", 9)  # an id no racer has
     sw.update(NAV_DT_US, estimate([0.1, 0, -2]), ctx)
     assert sw.active is first and sw.active_id == 0 and sw.switches == 0
     notices = sw.pop_notices()
-    assert len(notices) == 1 and "NAV_RACER 3" in notices[0] and sw.pop_notices() == []
+    assert len(notices) == 1 and "NAV_RACER 9" in notices[0] and sw.pop_notices() == []
 
 
 def test_switcher_starts_unknown_racer_as_waypoint():

@@ -96,8 +96,12 @@ EKF2_GPS_P_GATE = declare(
     "EKF2_GPS_P_GATE", 5.0, unit="SD", min=1.0, max=20.0,
     description="Gate size for GPS position fusion, in innovation standard deviations")
 EKF2_GPS_V_GATE = declare(
-    "EKF2_GPS_V_GATE", 5.0, unit="SD", min=1.0, max=20.0,
-    description="Gate size for GPS velocity fusion, in innovation standard deviations")
+    "EKF2_GPS_V_GATE", 8.0, unit="SD", min=1.0, max=20.0,
+    description="Gate size for GPS velocity fusion, in innovation standard deviations. 8, "
+                "not PX4's 5: with EKF2_GPS_V_NOISE 0.1 (PX4 0.3) a 5 SD gate rejected the "
+                "GPS exactly when a hard manoeuvre made a heading error show (the PPO racer's "
+                "launch at 30 m/s^2 with 5-11 deg of compass error), and the velocity error "
+                "then grew to 2 m/s; with 8 it is corrected within 0.4 s (docs/results.md)")
 EKF2_BARO_NOISE = declare(
     "EKF2_BARO_NOISE", 0.3, unit="m", min=0.01, max=15.0,
     description="Barometric height measurement noise (the simulated MS5611 has 0.1 m; "

@@ -51,9 +51,10 @@ class GateRefiner:
             return g
         return RaceGate(self._centre[i].copy(), g.yaw_rad, g.width_m, g.height_m)
 
-    def observe(self, frame, camera, position_ned_m, quat_wxyz, targets) -> list[int]:
-        """Use one RGB frame (once) for the gate indices ``targets``; the gates whose centre
-        changed."""
+    def observe(self, frame, camera, position_ned_m, quat_wxyz, targets,
+                max_range_m: float = MAX_RANGE_M) -> list[int]:
+        """Use one RGB frame (once) for the gate indices ``targets``, seen from no farther
+        than ``max_range_m``; the gates whose centre changed."""
         t = int(frame.time_us)
         if self._last_frame_us is not None and t <= self._last_frame_us:
             return []
@@ -68,7 +69,7 @@ class GateRefiner:
                                DEFAULT_BAR_M, t) for d in dets]
             best, best_d = None, ASSOC_RADIUS_M
             for o in obs:
-                if o is None or not MIN_RANGE_M <= o.range_m <= MAX_RANGE_M:
+                if o is None or not MIN_RANGE_M <= o.range_m <= min(max_range_m, MAX_RANGE_M):
                     continue
                 d = float(np.linalg.norm(o.center_ned_m - self._centre[i]))
                 if d < best_d and self._nearest(o.center_ned_m) == i:

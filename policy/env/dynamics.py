@@ -20,7 +20,8 @@ Two command modes (the action spaces of seed 002, section 2.2):
   ``w' = K torque - c w`` (seed 002's rotor-speed mapping, section 2.2.2, identified gains).
 
 Translation for both (see :mod:`policy.env.params`): specific thrust
-``f = a1 s^2 + a2 s^4 - b v_ax s`` (per rotor, averaged) along the body's -z axis, gravity,
+``f = a1 s^2 + a2 s^4 - v_ax (b s + b3 s^3) - c v_ax |v_ax| + e v_ip s`` (per rotor,
+averaged) along the body's -z axis, gravity,
 linear plus
 quadratic drag and a constant disturbance; semi-implicit Euler over ``substeps`` sub-steps of
 one control period. The ground is the plane ``down = 0`` under the centre of mass: a drone on
@@ -73,11 +74,14 @@ def second_order_coeffs(wn, zeta, dt_s: float):
             1.0 - p[..., 0, 0], -p[..., 1, 0])
 
 
-def specific_thrust(s, v_axial, a1, a2, b):
+def specific_thrust(s, v_axial, v_inplane, k):
     """Specific thrust (m/s^2) of rotors at speed fraction ``s`` (thrust fraction ``s^2``)
-    with ``v_axial`` m/s of inflow down through the discs (never negative)."""
+    with ``v_axial`` m/s of inflow down through the discs and ``v_inplane`` m/s across them;
+    ``k`` holds the coefficients ``a1 a2 b b3 c e`` (:mod:`policy.env.params`). Never
+    negative."""
     t = s * s
-    return np.maximum(a1 * t + a2 * t * t - b * v_axial * s, 0.0)
+    return np.maximum(k.a1 * t + k.a2 * t * t - v_axial * (k.b * s + k.b3 * t * s)
+                      - k.c * v_axial * np.abs(v_axial) + k.e * v_inplane * s, 0.0)
 
 
 class QuadBatch:
@@ -110,6 +114,7 @@ class QuadBatch:
         self.on_ground = np.zeros(n, bool)
         # Per-drone parameters, set by randomize().
         self.a1, self.a2, self.b = np.zeros(n, F32), np.zeros(n, F32), np.zeros(n, F32)
+        self.c, self.b3, self.e = np.zeros(n, F32), np.zeros(n, F32), np.zeros(n, F32)
         self.lag = np.zeros(n, F32)  # 1 - exp(-h / tau_thrust), on the rotor speed
         self.d1, self.d2 = np.zeros(n, F32), np.zeros(n, F32)
         self.dist = z3()
@@ -124,7 +129,7 @@ class QuadBatch:
 
     # ------------------------------------------------------------------ parameters
     POOL_SIZE = 16384
-    _PER_DRONE = ("a1", "a2", "b", "lag", "d1", "d2")
+    _PER_DRONE = ("a1", "a2", "b", "b3", "c", "e", "lag", "d1", "d2")
     _PER_AXIS = ("dist", "rot_decay", "rot_gain", "inv_k")
 
     def randomize(self, idx: np.ndarray, rng: np.random.Generator,
@@ -160,7 +165,11 @@ class QuadBatch:
         s_thr = scale(rand.thrust_frac)
         out["a1"] = p.thrust_lin_mps2 * s_thr
         out["a2"] = p.thrust_quad_mps2 * s_thr
-        out["b"] = p.thrust_inflow_per_s * scale(rand.inflow_frac)
+        s_inflow = scale(rand.inflow_frac)
+        out["b"] = p.thrust_inflow_per_s * s_inflow
+        out["c"] = p.thrust_inflow2_per_m * s_inflow
+        out["b3"] = p.thrust_inflow3_per_s * s_inflow
+        out["e"] = p.thrust_translift_per_s * s_inflow
         out["lag"] = -np.expm1(-h / (p.thrust_tau_s * scale(rand.thrust_tau_frac)))
         s_drag = scale(rand.drag_frac)
         out["d1"] = p.drag_lin_per_s * s_drag
@@ -266,12 +275,15 @@ class QuadBatch:
             zz = 1.0 - 2.0 * (qx * qx + qy * qy)
             vx, vy, vz = vel
             v_ax = -(zx * vx + zy * vy + zz * vz)
+            speed = np.sqrt(vx * vx + vy * vy + vz * vz)
+            v_ip = np.sqrt(np.maximum(speed * speed - v_ax * v_ax, 0.0))
             if rotor:
                 a = self.a1 * (t.sum(axis=0) * 0.25) + self.a2 * (np.einsum("ij,ij->j", t, t) * 0.25)
-                f = np.maximum(a - self.b * v_ax * (m.sum(axis=0) * 0.25), 0.0)
+                s_mean, s3_mean = m.sum(axis=0) * 0.25, (t * m).sum(axis=0) * 0.25
+                f = np.maximum(a - v_ax * (self.b * s_mean + self.b3 * s3_mean)
+                               - self.c * v_ax * np.abs(v_ax) + self.e * v_ip * s_mean, 0.0)
             else:
-                f = specific_thrust(self.thrust, v_ax, self.a1, self.a2, self.b)
-            speed = np.sqrt(vx * vx + vy * vy + vz * vz)
+                f = specific_thrust(self.thrust, v_ax, v_ip, self)
             drag = self.d1 + self.d2 * speed
             # --- translation, semi-implicit Euler
             vel[0] += h * (-zx * f - drag * vx + self.dist[0])

@@ -11,8 +11,9 @@ The model they parameterize (one drone; ``s`` is the rotors' speed fraction, so 
 ``s^2`` is the thrust fraction: the mixer's per-motor thrust, and collectively the
 autopilot's ``RatesSetpoint.thrust_norm``)::
 
-    specific thrust   f = a1 s^2 + a2 s^4 - b v_ax s                 (>= 0, along -z body)
-                      v_ax = -z_body . v   (air flowing down through the discs, m/s)
+    specific thrust   f = a1 s^2 + a2 s^4 - v_ax (b s + b3 s^3) - c v_ax |v_ax| + e v_ip s
+                      (>= 0, along -z body); v_ax = -z_body . v (air flowing down through
+                      the discs, m/s), v_ip the speed in the disc plane
     motor lag         ds / dt = (sqrt(thrust_norm) - s) / tau_thrust
     rate loop         w'' = wn^2 (w_cmd - w) - 2 zeta wn w'            (per body axis)
     drag              a_drag = -(d1 + d2 |v|) v
@@ -56,6 +57,9 @@ class QuadParams:
     torque_gain_radps2: Vec3  # rotor mode: angular acceleration per unit normalized torque
     rate_damping_per_s: Vec3  # rotor mode: angular rate damping
     collision_radius_m: float  # the referee's sphere (sitl airframe.yaml)
+    thrust_inflow2_per_m: float = 0.0  # c: loss per (m/s)^2 of axial inflow
+    thrust_inflow3_per_s: float = 0.0  # b3: loss per m/s of axial inflow, times s^3
+    thrust_translift_per_s: float = 0.0  # e: gain per m/s of in-plane speed, times s
     fit: dict[str, Any] = field(default_factory=dict)  # provenance and fit errors
 
     @property
@@ -82,7 +86,9 @@ class Randomization:
     Each ``*_frac`` scales its parameter by a factor uniform in ``[1 - frac, 1 + frac]``;
     ``disturbance_mps2`` is the bound of a constant random acceleration per episode (wind,
     trim error), uniform in a ball; ``start_jitter_m`` / ``start_yaw_jitter_deg`` perturb the
-    initial pose. Zero everywhere (:meth:`none`) flies the identified model exactly.
+    initial pose; ``obs_pos_bias_m`` (a constant per episode, uniform in a ball) and
+    ``obs_vel_noise_mps`` (white, per step) perturb what the policy observes - the
+    estimator's errors in flight (0.3 m of GPS wander, 0.1-0.15 m/s) - not the physics. Zero everywhere (:meth:`none`) flies the identified model exactly.
     """
     thrust_frac: float = 0.06
     inflow_frac: float = 0.3
@@ -94,6 +100,8 @@ class Randomization:
     disturbance_mps2: float = 0.3
     start_jitter_m: float = 0.2
     start_yaw_jitter_deg: float = 10.0
+    obs_pos_bias_m: float = 0.4  # observed position off by a constant, uniform in a ball
+    obs_vel_noise_mps: float = 0.1  # white noise (std) on the observed velocity
 
     @classmethod
     def none(cls) -> "Randomization":
@@ -112,7 +120,8 @@ def params_from_dict(data: dict[str, Any], source: str = "<params>") -> QuadPara
     if not isinstance(data, dict):
         raise ParamsError(f"{source}: expected a JSON object")
     names = {f.name for f in fields(QuadParams)}
-    missing = sorted(names - set(data) - {"fit"})
+    missing = sorted(names - set(data) - {"fit", "thrust_inflow2_per_m", "thrust_inflow3_per_s",
+                                          "thrust_translift_per_s"})
     if missing:
         raise ParamsError(f"{source}: missing field(s) {', '.join(missing)}")
     unknown = sorted(set(data) - names)

@@ -129,6 +129,7 @@ class RacingEnv:
         self.ep_return = np.zeros(n, F32)
         self.length = np.zeros(n, F32)
         self.last_action = np.zeros((4, n), F32)
+        self.obs_bias = np.zeros((3, n), F32)  # observed position - true position
         b = config.init.buffer_size
         self.buf = {"pos": np.zeros((3, b), F32), "vel": np.zeros((3, b), F32),
                     "quat": np.zeros((4, b), F32), "omega": np.zeros((3, b), F32),
@@ -218,6 +219,12 @@ class RacingEnv:
         self.ep_return[idx] = 0.0
         self.length[idx] = 0.0
         self.last_action[:, idx] = 0.0
+        if rand.obs_pos_bias_m > 0:
+            d = rng.normal(size=(3, k))
+            self.obs_bias[:, idx] = d * (rand.obs_pos_bias_m * rng.uniform(0, 1, k) ** (1 / 3)
+                                         / np.linalg.norm(d, axis=0))
+        else:
+            self.obs_bias[:, idx] = 0.0
         self._gc = None
 
     def _store(self, idx: np.ndarray) -> None:
@@ -240,10 +247,17 @@ class RacingEnv:
         if idx is None:
             prog = self.progress
             pos, vel, quat, w, la = q.pos, q.vel, q.quat, q.omega, self.last_action
+            bias = self.obs_bias
         else:
             prog = self.progress[idx]
             pos, vel, quat, w, la = (q.pos[:, idx], q.vel[:, idx], q.quat[:, idx],
                                      q.omega[:, idx], self.last_action[:, idx])
+            bias = self.obs_bias[:, idx]
+        rand = self.cfg.randomization
+        if rand.obs_pos_bias_m > 0:  # what an estimator would report
+            pos = pos + bias
+        if rand.obs_vel_noise_mps > 0:
+            vel = vel + F32(rand.obs_vel_noise_mps) * self.rng.standard_normal(vel.shape, F32)
         prog = np.minimum(prog, self.k_total - 1)
         rot = quat_rows(*quat)
         return observe(self.cfg.obs, pos, vel, rot, self.corners[prog].T,

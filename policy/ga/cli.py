@@ -21,12 +21,26 @@ from policy.ga.core import GaConfig
 from policy.ga.tune import TuneConfig, TuneError, gene_params, tune
 
 
+def _nav_id(text: str) -> int:
+    """``--nav``: a NAV_RACER id, or a registered racer's name."""
+    from autopilot.navigator.base import REGISTRY
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return REGISTRY.id_of(text)
+    except KeyError as e:
+        raise argparse.ArgumentTypeError(str(e).strip("'\"")) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mavrace tune ga", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--course", default="figure8", help="course name or file")
     p.add_argument("--airframe", default="racer5")
-    p.add_argument("--nav", type=int, default=0, help="NAV_RACER of the racer (0 waypoint)")
+    p.add_argument("--nav", type=_nav_id, default=0,
+                   help="the racer tuned: a NAV_RACER id or name (0 / waypoint, 3 / vision)")
     p.add_argument("--generations", type=int, default=1000)
     p.add_argument("--max-evaluations", type=int, default=2500, help="races, all seeds")
     p.add_argument("--population", type=int, default=25)
