@@ -39,6 +39,8 @@ class RaceMission:
     gates: tuple[RaceGate, ...]
     laps: int = 1
     takeoff_alt_m: float | None = None  # None: MIS_TAKEOFF_ALT
+    goal_ned_m: np.ndarray | None = None  # (3,) a course's goal (seed 003), flown after the gates
+    goal_radius_m: float = 0.0  # the goal counts as reached within this distance
 
     def sequence(self) -> list[tuple[int, int]]:
         """(lap, gate index) in flight order."""
@@ -59,7 +61,14 @@ class Mission:
 
 def race_mission_from_course(course: Course, noisy_map: bool = True) -> Mission:
     """The mission a ground station would upload for ``course``: the flyer's gate map (with
-    the course's map noise when ``noisy_map``), the laps and the fence."""
+    the course's map noise when ``noisy_map``), the laps and the fence; on a course with a goal
+    also the goal (in process only: the MAVLink race encoding carries gates, not a goal)."""
     gates = tuple(RaceGate(np.array(g.center_ned_m, dtype=float), math.radians(g.yaw_deg),
                            g.width_m, g.height_m) for g in flyer_gates(course, noisy_map))
-    return Mission(race=RaceMission(gates, course.laps), fence=course.fence)
+    goal = course.goal
+    if goal is None:
+        return Mission(race=RaceMission(gates, course.laps), fence=course.fence)
+    # a goal course (the neighbourhood) takes off to the goal's altitude and flies to the goal
+    return Mission(race=RaceMission(gates, course.laps, takeoff_alt_m=-goal.down_m,
+                                    goal_ned_m=np.array([goal.north_m, goal.east_m, goal.down_m]),
+                                    goal_radius_m=goal.radius_m), fence=course.fence)

@@ -7,6 +7,8 @@
     eval ppo --matrix --checkpoints A.pt B.pt --courses c1 c2 [--episodes N] [--json FILE]
     eval ppo --course FILE --sitl [--episodes 20] [--workers N] [--json FILE]
     sysid [--airframe racer5] [--seconds 120] [--out FILE]
+    train track11 --algo dqn|a2c|ppo --reward rim|rcm|crm --state mstm|mttm [...]
+    eval track11 --checkpoint FILE --track train|test|both [--json FILE]
 
 Also runnable as ``python -m policy.cli ...``. Errors in the input print one line and exit
 with status 2; no traceback.
@@ -244,7 +246,24 @@ def eval_ppo(argv: list[str]) -> int:
 
 
 USAGE = ("usage: mavrace train ppo --course FILE [...] | mavrace eval ppo --course FILE [...] | "
-         "sysid [...]")
+         "mavrace train|eval dqn --scenario 0|1|2 [...] | sysid [...] | "
+         "mavrace train detector --data DIR [...] | "
+         "mavrace train|eval track11 --algo dqn|a2c|ppo [...]")
+
+
+def _dqn_errors() -> tuple:
+    from policy.neighborhood.agent import CheckpointError as DqnCheckpointError
+    from policy.neighborhood.train import UsageError as DqnUsageError
+    return (DqnCheckpointError, DqnUsageError)
+
+
+def _track11_errors() -> tuple:
+    from policy.track11.cli import Track11UsageError
+    from policy.track11.common import Track11CheckpointError
+    from policy.track11.env import EnvError
+    from policy.track11.rewards import RewardError
+    from policy.track11.state import StateError
+    return (Track11UsageError, Track11CheckpointError, EnvError, RewardError, StateError)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -256,10 +275,22 @@ def main(argv: list[str] | None = None) -> int:
             return train_ppo(argv[2:])
         if argv[:2] == ["eval", "ppo"]:
             return eval_ppo(argv[2:])
+        if argv[:2] == ["train", "dqn"]:
+            from policy.neighborhood.train import train_main
+            return train_main(argv[2:])
+        if argv[:2] == ["eval", "dqn"]:
+            from policy.neighborhood.train import eval_main
+            return eval_main(argv[2:])
         if argv[:1] == ["sysid"]:
             from policy import sysid
             return sysid.main(argv[1:])
-    except USER_ERRORS as e:
+        if argv[:2] == ["train", "detector"]:  # the CNN gate detector (policy/detector/)
+            from policy.detector.train import main as train_detector
+            return train_detector(argv[2:])
+        if argv[:2] in (["train", "track11"], ["eval", "track11"]):  # seed 004 (track11/)
+            from policy.track11.cli import eval_cmd, train_cmd
+            return (train_cmd if argv[0] == "train" else eval_cmd)(argv[2:])
+    except USER_ERRORS + _dqn_errors() + _track11_errors() as e:
         print(f"mavrace {' '.join(argv[:2])}: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -13,7 +13,9 @@ from autopilot.navigator.switcher import NAV_SW_BLEND, NavigatorSwitcher
 from autopilot.navigator.tasks import (CruiseSpeed, Hold, Land, MissionRunner, ReturnToLaunch,
                                        RtlPhase, Takeoff, Task)
 from autopilot.navigator.waypoint_racer import SectionParams, WaypointRacer
+from autopilot.navigator import dqn_racer as _dqn_racer  # noqa: F401  (NAV_DQN_* params)
 from autopilot.navigator import ppo_racer as _ppo_racer  # noqa: F401  (PPO_* params)
+from autopilot.perception import cnn_detector as _cnn  # noqa: F401  (VIS_CNN_* params)
 from autopilot.navigator import vision_racer as _vision_racer  # noqa: F401  (VIS_* params)
 
 __all__ = ["NAV_RACER", "NAV_SW_BLEND", "REGISTRY", "CruiseSpeed", "Hold", "Land",

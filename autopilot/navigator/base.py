@@ -182,4 +182,5 @@ class NavigatorRegistry:
 REGISTRY = NavigatorRegistry()
 REGISTRY.register(WAYPOINT_RACER_ID, "waypoint", "autopilot.navigator.waypoint_racer:WaypointRacer")
 REGISTRY.register(1, "ppo", "autopilot.navigator.ppo_racer:PpoRacer")
+REGISTRY.register(2, "dqn", "autopilot.navigator.dqn_racer:DqnRacer")
 REGISTRY.register(3, "vision", "autopilot.navigator.vision_racer:VisionRacer")

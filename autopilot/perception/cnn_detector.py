@@ -1,0 +1,175 @@
+"""CNN gate detector: GateNet (:mod:`policy.detector.model`) behind the classical detector's
+interface.
+
+:meth:`CnnGateDetector.detect` takes the same (240, 320, 3) uint8 BGR frame as
+:func:`autopilot.perception.gate_detector.detect_gates` and returns the same
+:class:`GateDetection` records, largest first: ``corners_px`` the regressed outer corners of
+the frame (top-left, top-right, bottom-right, bottom-left, continuous pixels), ``area_px`` the
+area of that quad, ``complete`` False when the box touches the image border (the corners are
+then a guess beyond the image: do not measure the gate with them), ``opening_px`` the
+opening's corners when the refinement below found them, else None (the network does not fit
+the opening; :func:`locate_gate` then uses the outer corners and the bars' thickness). The
+records are :class:`CnnGateDetection`, which adds the network's ``score`` and its ``box_px``.
+
+Corner refinement (on by default): inside a window round each box, the classical quad fit
+is run; where it finds one gate whose outline agrees with the box (IoU >= 0.7, not touching
+the window), its corners and opening replace the regressed corners (held-out median corner
+error 0.87 px against the network's own 1.8 px, ``bench/bench_detector.py``). The network decides *what* is a gate; the colour mask
+only sharpens *where* its corners are.
+
+Which detector a navigator uses is the parameter ``VIS_DETECTOR`` (0 classical, 1 CNN):
+:func:`gate_detector` returns the callable for a parameter store. The weights are
+``policy/weights/detector/gate_cnn.pt`` unless the environment's ``VIS_CNN_WEIGHTS`` names
+another file.
+Torch is imported only when a CNN detector is made. Inference runs on however many threads
+torch has; the benchmarks (``bench/bench_detector.py``) use one.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from autopilot.params import ParamStore, declarations, declare
+from autopilot.perception import gate_detector as classical
+from autopilot.perception.gate_detector import GateDetection
+
+DEFAULT_WEIGHTS = (Path(__file__).resolve().parents[2] / "policy" / "weights" / "detector"
+                   / "gate_cnn.pt")
+BORDER_PX = 1  # as the classical detector
+REFINE_PAD_PX = 4.0  # the window round a CNN box that the classical fit looks in
+REFINE_MIN_IOU = 0.7  # the classical fit must agree this well with the CNN's box
+
+if "VIS_DETECTOR" in declarations():  # a vision navigator may have declared it first
+    VIS_DETECTOR = "VIS_DETECTOR"
+else:
+    VIS_DETECTOR = declare("VIS_DETECTOR", 0, min=0, max=1, is_int=True,
+                           description="gate detector of vision navigators: 0 classical "
+                                       "(colour, contours, quad fit), 1 CNN")
+VIS_CNN_SCORE = declare("VIS_CNN_SCORE", 0.3, min=0.01, max=0.99,
+                        description="CNN gate detector: lowest heat-map score reported")
+
+
+class DetectorError(RuntimeError):
+    """The CNN detector's weights are missing or not a GateNet checkpoint."""
+
+
+@dataclass(frozen=True, eq=False)
+class CnnGateDetection(GateDetection):
+    score: float = 1.0  # heat-map peak, 0..1
+    box_px: np.ndarray | None = None  # (4,) x0, y0, x1, y1 of the outer frame, image-clipped
+
+
+def quad_area(q: np.ndarray) -> float:
+    """Shoelace area of a quad (4, 2)."""
+    x, y = q[:, 0], q[:, 1]
+    return float(abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2.0)
+
+
+class CnnGateDetector:
+    """GateNet loaded once; ``detect(bgr)`` per frame (3-4 ms of one core, refinement included)."""
+
+    def __init__(self, weights: str | Path | None = None, score_threshold: float = 0.3,
+                 refine: bool = True):
+        """``weights`` default: ``$VIS_CNN_WEIGHTS`` or ``policy/weights/detector/gate_cnn.pt``;
+        ``refine``: corners from the classical quad fit inside each box where it agrees."""
+        import torch  # noqa: F401  (only CNN users pay for torch)
+        from policy.detector.model import load_model
+        path = Path(weights or os.environ.get("VIS_CNN_WEIGHTS") or DEFAULT_WEIGHTS)
+        try:
+            self.model, self.meta = load_model(path)
+        except (OSError, ValueError, RuntimeError, KeyError) as e:
+            raise DetectorError(f"CNN gate detector: {e}") from None
+        self.path = path
+        self.score_threshold = float(score_threshold)
+        self.refine = bool(refine)
+
+    def raw(self, bgr: np.ndarray, score_threshold: float | None = None) -> dict:
+        """The decoded network output of one frame: ``boxes`` (K, 4), ``scores`` (K,),
+        ``corners`` (K, 4, 2), best score first."""
+        import torch
+        from policy.detector.model import batch_tensor, decode, to_input
+        thr = self.score_threshold if score_threshold is None else score_threshold
+        with torch.inference_mode():
+            out = self.model(batch_tensor(to_input(bgr)[None]))
+        return decode(out, score_threshold=thr)[0]
+
+    def detect(self, bgr: np.ndarray, score_threshold: float | None = None
+               ) -> list[CnnGateDetection]:
+        """Gates in a 320 x 240 BGR frame, largest first (see the module doc)."""
+        from autopilot.perception.gate_detector import order_corners
+        r = self.raw(bgr, score_threshold)
+        h, w = bgr.shape[:2]
+        out = []
+        for box, score, corners in zip(r["boxes"], r["scores"], r["corners"]):
+            complete = bool(box[0] >= BORDER_PX and box[1] >= BORDER_PX
+                            and box[2] <= w - BORDER_PX and box[3] <= h - BORDER_PX)
+            q, opening = order_corners(corners), None
+            if self.refine:
+                fit = refine_in_box(bgr, box)
+                if fit is not None:
+                    q, opening = fit.corners_px, fit.opening_px
+            out.append(CnnGateDetection(q, quad_area(q), complete, opening, float(score),
+                                        box.copy()))
+        out.sort(key=lambda d: -d.area_px)
+        return out
+
+    __call__ = detect
+
+
+def refine_in_box(bgr: np.ndarray, box: np.ndarray, min_iou: float = REFINE_MIN_IOU
+                  ) -> GateDetection | None:
+    """The classical detector's quad (and opening) inside a CNN box, in frame pixels, if
+    exactly what the box shows: the fit's bounding box within ``min_iou`` of the box, the
+    quad not touching the window's edge. Sub-pixel corners where the colour mask is clean;
+    None where it is not (a gate partly hidden, two gates overlapping, a clipped gate)."""
+    from policy.detector.metrics import box_iou
+    h, w = bgr.shape[:2]
+    pad = max(REFINE_PAD_PX, 0.15 * max(box[2] - box[0], box[3] - box[1]))
+    x0, y0 = max(int(box[0] - pad), 0), max(int(box[1] - pad), 0)
+    x1, y1 = min(int(np.ceil(box[2] + pad)), w), min(int(np.ceil(box[3] + pad)), h)
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        return None
+    best, best_iou = None, min_iou
+    for d in classical.detect_gates(np.ascontiguousarray(bgr[y0:y1, x0:x1])):
+        if not d.complete:  # touches the window: not the whole gate
+            continue
+        q = d.corners_px
+        fit = np.array([q[:, 0].min(), q[:, 1].min(), q[:, 0].max(), q[:, 1].max()])
+        iou = float(box_iou(fit + [x0, y0, x0, y0], box)[0, 0])
+        if iou > best_iou:
+            best, best_iou = d, iou
+    if best is None:
+        return None
+    off = np.array([x0, y0], dtype=float)
+    return GateDetection(best.corners_px + off, best.area_px, True,
+                         None if best.opening_px is None else best.opening_px + off)
+
+
+_DEFAULT: CnnGateDetector | None = None
+
+
+def default_detector() -> CnnGateDetector:
+    """The process's shared detector with the default weights (loaded on first use)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = CnnGateDetector()
+    return _DEFAULT
+
+
+def detect_gates(bgr: np.ndarray, score_threshold: float | None = None) -> list[GateDetection]:
+    """The classical :func:`~autopilot.perception.gate_detector.detect_gates`'s twin: the
+    shared CNN detector on one frame (default threshold ``VIS_CNN_SCORE``'s default)."""
+    return default_detector().detect(bgr, score_threshold)
+
+
+def gate_detector(params: ParamStore | None = None) -> Callable[[np.ndarray], list[GateDetection]]:
+    """The detector ``VIS_DETECTOR`` selects: ``bgr -> [GateDetection, ...]`` largest first."""
+    if params is None or int(params[VIS_DETECTOR]) == 0:
+        return classical.detect_gates
+    det = default_detector()
+    thr = float(params[VIS_CNN_SCORE])
+    return lambda bgr: det.detect(bgr, thr)

@@ -1,0 +1,179 @@
+"""What the three algorithms share: the task settings every run records, the environment
+they train in, the periodic test on the training track that keeps the best weights, and the
+checkpoint format (``mavrace-track11/1``: a ``torch.save`` of a plain dict, loadable with
+``weights_only=True``).
+
+Model selection looks at the TRAINING courses only (the protocol of
+:mod:`policy.track11.evaluate` flown on ``track11-train``, and on its mirror image when
+augmented); the test track is never seen before the final evaluation.
+"""
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from missions.course import load_course
+from policy.checkpoint import course_meta, git_state
+from policy.track11.env import N_ACTIONS, EnvConfig, EnvError, Track11Env
+from policy.track11.evaluate import run_tests
+from policy.track11.nets import ActorCritic, QNetwork
+from policy.track11.rewards import RewardSpec
+from policy.track11.state import StateSpec
+
+FORMAT = "mavrace-track11/1"
+ALGOS = ("dqn", "a2c", "ppo")
+
+
+class Track11CheckpointError(ValueError):
+    """A checkpoint is missing, unreadable or not a track11 policy."""
+
+
+@dataclass
+class TaskArgs:
+    """The settings of the task, shared by every algorithm's Args."""
+    course: str = "track11-train"
+    """course to train on"""
+    reward: str = "crm"
+    """seed 004's reward method: rim, rcm or crm"""
+    state: str = "mstm"
+    """state image: mstm (largest detection) or mttm (two largest)"""
+    airframe: str = "camquad"
+    """airframe (collision radius, camera mount)"""
+    augment: str = "none"
+    """'none' (seed 004) or 'mirror': half the drones fly the mirrored course with jittered
+    gate heights (policy/track11/augment.py)"""
+    height_jitter_m: float = 0.5
+    """gate height jitter of the mirrored course, m"""
+    seed: int = 1
+    """seed of torch, numpy and the environments (Table 1: 1)"""
+    total_timesteps: int = 150_000
+    """environment steps (Table 1: 150,000)"""
+    time_budget_s: float = 0.0
+    """stop after this much wall-clock time (0: no limit)"""
+    threads: int = 1
+    """torch intra-op threads"""
+    eval_every_steps: int = 10_000
+    """environment steps between tests on the training track (best weights kept)"""
+    out_dir: str = "runs/track11"
+    """where run folders go"""
+
+
+def env_config(a: TaskArgs) -> EnvConfig:
+    return EnvConfig(airframe=a.airframe, reward=RewardSpec(method=a.reward),
+                     state=StateSpec(method=a.state))
+
+
+def training_courses(a: TaskArgs) -> list:
+    """The courses trained on (and used for model selection)."""
+    course = load_course(a.course)
+    if a.augment == "none":
+        return [course]
+    from policy.track11.augment import mirrored
+    if a.augment != "mirror":
+        raise EnvError(f"unknown augment {a.augment!r} (expected none or mirror)")
+    return [course, mirrored(course, a.height_jitter_m, a.seed)]
+
+
+def make_env(a: TaskArgs, num_envs: int):
+    """The training environment (a :class:`MultiCourseEnv` when augmented)."""
+    courses = training_courses(a)
+    if len(courses) == 1:
+        return Track11Env(courses[0], env_config(a), num_envs, seed=a.seed)
+    from policy.track11.augment import MultiCourseEnv
+    return MultiCourseEnv(courses, env_config(a), num_envs, seed=a.seed)
+
+
+def make_network(algo: str, shape: tuple[int, int, int]) -> nn.Module:
+    return QNetwork(shape, N_ACTIONS) if algo == "dqn" else ActorCritic(shape, N_ACTIONS)
+
+
+def run_dir(a: TaskArgs, algo: str) -> Path:
+    aug = "" if a.augment == "none" else f"_{a.augment}"
+    d = Path(a.out_dir) / f"{algo}_{a.reward}_{a.state}{aug}__{a.seed}__{int(time.time())}"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+class BestKeeper:
+    """Tests the policy on the training course every ``every`` steps; keeps the best state
+    (most traversals, then circuits) and logs the learning curve to ``progress.csv``."""
+
+    def __init__(self, a: TaskArgs, net: nn.Module, folder: Path):
+        self.a, self.net, self.folder = a, net, folder
+        self.courses = training_courses(a)
+        self.config = env_config(a)
+        self.next_at = a.eval_every_steps
+        self.best: dict | None = None
+        self.best_state: dict | None = None
+        self.rows: list[dict] = []
+        self.t0 = time.perf_counter()
+
+    def maybe(self, step: int, extra: dict[str, Any], force: bool = False) -> None:
+        if not force and step < self.next_at:
+            return
+        self.next_at = step + self.a.eval_every_steps
+        self.net.eval()
+        runs = [run_tests(lambda o: self.net.act(o, True), c, self.config)
+                for c in self.courses]
+        self.net.train()
+        res = {k: sum(r[k] for r in runs) for k in ("traversal", "collision", "untraversed",
+                                                     "circuit", "traversal_total")}
+        res["traversal_rate"] = res["traversal"] / res["traversal_total"]
+        key = (res["traversal"], res["circuit"])
+        if self.best is None or key > (self.best["traversal"], self.best["circuit"]):
+            self.best = {k: res[k] for k in ("traversal", "traversal_rate", "collision",
+                                             "untraversed", "circuit")} | {"step": step}
+            self.best_state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+        row = {"global_step": step, "wall_s": round(time.perf_counter() - self.t0, 1),
+               "train_traversal": res["traversal"], "train_circuits": res["circuit"], **extra}
+        self.rows.append(row)
+        with open(self.folder / "progress.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, list({k: 0 for r in self.rows for k in r}))
+            w.writeheader()
+            w.writerows(self.rows)
+
+
+def save_checkpoint(path: Path, algo: str, a: TaskArgs, args: Any, state_dict: dict,
+                    train: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": FORMAT, "algo": algo, "state_dict": state_dict,
+                "task": asdict(a) if isinstance(a, TaskArgs) else dict(a),
+                "args": asdict(args), "course": course_meta(load_course(a.course)),
+                "git": git_state(), "train": train}, path)
+
+
+@dataclass(frozen=True)
+class LoadedPolicy:
+    algo: str
+    net: nn.Module
+    config: EnvConfig
+    meta: dict
+
+    def act(self, obs, deterministic: bool = True):
+        return self.net.act(obs, deterministic)
+
+
+def load_policy(path: str | Path) -> LoadedPolicy:
+    path = Path(path)
+    if not path.exists():
+        raise Track11CheckpointError(f"{path}: no such checkpoint")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many kinds on a bad file
+        raise Track11CheckpointError(f"{path}: not a checkpoint ({e})") from None
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        raise Track11CheckpointError(f"{path}: not a track11 policy (format {FORMAT})")
+    task = ck["task"]
+    a = TaskArgs(**{k: task[k] for k in TaskArgs.__dataclass_fields__ if k in task})
+    cfg = env_config(a)
+    net = make_network(ck["algo"], cfg.state.shape)
+    net.load_state_dict(ck["state_dict"])
+    net.eval()
+    return LoadedPolicy(ck["algo"], net, cfg, ck)
+

@@ -1,0 +1,147 @@
+"""The dqn navigator (NAV_RACER 2) in the in-process runner: depth frames from the SITL
+camera stream in, velocity setpoints out, the commander underneath; and the commands."""
+import numpy as np
+import pytest
+import torch
+
+from autopilot.control.airframes import airframe_params
+from autopilot.navigator.base import NAV_RACER, REGISTRY
+from autopilot.navigator.dqn_racer import DQN_RACER_ID, NAV_DQN_SCEN, DqnRacer
+from autopilot.params import ParamStore
+from autopilot.racing import RaceSequencer
+from autopilot.runner import InProcessRunner
+from missions.course import load_course
+from policy.neighborhood.agent import JointNet, save_checkpoint
+from policy.neighborhood.env import config_for_airframe
+from sitl.airframe import load_airframe
+from sitl.sim import SimConfig
+
+
+class Recorder(torch.nn.Module):
+    """Wraps a network: keeps every observation it is shown."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net, self.seen = net, []
+
+    def forward(self, obs):
+        self.seen.append({k: v.clone() for k, v in obs.items()})
+        return self.net(obs)
+
+
+@pytest.fixture()
+def north_policy(tmp_path, monkeypatch):
+    """A joint network whose greedy action is always 0 (+0.5 m/s north)."""
+    torch.manual_seed(0)
+    net = JointNet()
+    with torch.no_grad():
+        net.head.advantage.bias[:] = torch.tensor([1e3, 0.0, 0.0, 0.0, 0.0])
+    path = tmp_path / "dqn_scenario1.pt"
+    save_checkpoint(path, net, config_for_airframe(), 1, {}, {})
+    monkeypatch.setenv("DQN_WEIGHTS", str(path))
+    return path
+
+
+def test_registered_as_nav_racer_2():
+    assert REGISTRY.ids()[2] == "dqn" and DQN_RACER_ID == 2
+    assert isinstance(REGISTRY.instantiate(2), DqnRacer)
+    assert DqnRacer().camera_kinds(None) == ("depth",)
+
+
+def test_dqn_navigator_flies_velocity_setpoints_from_depth_frames(north_policy):
+    course = load_course("neighborhood").with_drones(1)
+    params = ParamStore(airframe_params("camquad"))
+    params.set(NAV_RACER, DQN_RACER_ID)
+    params.set(NAV_DQN_SCEN, 1)
+    r = InProcessRunner(course, load_airframe("camquad"), SimConfig(seed=2), params=params)
+    seq = RaceSequencer(r.autopilot)
+    rec = None
+    try:
+        while r.time_s < 25.0:
+            r.step()
+            seq.update(r.sim.time_us)
+            nav = r.autopilot.racers.active
+            if isinstance(nav, DqnRacer) and nav._net is not None and rec is None:
+                rec = nav._net = Recorder(nav._net)
+            if rec is not None and nav.actions_taken >= 4:
+                break
+    finally:
+        r.close()
+    assert isinstance(nav, DqnRacer) and nav.actions_taken == 4
+    assert "depth" in r.autopilot.camera_frames and r.autopilot.camera_kinds() == ("depth",)
+    # the observations came from the SITL depth stream: house-c1 stands 5.5 m ahead
+    depth = rec.seen[-1]["depth"]
+    assert depth.shape == (1, 1, 20, 100) and depth.dtype == torch.uint8
+    assert int(depth.min()) < 0.4 * 255
+    # four times +0.5 m/s north: the setpoint is a velocity at the goal's altitude
+    sp = r.autopilot.setpoint.trajectory
+    assert sp.velocity_ned_mps[:2].tolist() == pytest.approx([2.0, 0.0])
+    assert sp.position_ned_m[2] == pytest.approx(course.goal.down_m)
+    v = r.sim.state.velocity_ned_mps
+    assert v[0] > 0.5 and abs(v[1]) < 0.5  # the vehicle answers: flying north
+    assert -r.sim.state.position_ned_m[2] == pytest.approx(3.0, abs=0.6)
+
+
+def test_cli_refuses_a_bad_scenario(capsys):
+    from policy.cli import main
+    assert main(["eval", "dqn", "--scenario", "5"]) == 2
+    assert "scenario" in capsys.readouterr().err
+    assert main(["eval", "dqn", "--scenario", "0", "--checkpoint", "/nonexistent.pt"]) == 2
+
+
+def test_mission_carries_the_goal():
+    from autopilot.mission import race_mission_from_course
+    m = race_mission_from_course(load_course("neighborhood"))
+    assert m.race.goal_ned_m.tolist() == [50.0, 0.0, -3.0] and m.race.goal_radius_m == 2.0
+    assert m.race.takeoff_alt_m == 3.0 and m.fence is not None
+    assert race_mission_from_course(load_course("circle4")).race.goal_ned_m is None
+    assert np.isfinite(m.race.goal_ned_m).all()
+
+
+class Scripted(torch.nn.Module):
+    """Greedy actions from a plan, one per decision."""
+
+    def __init__(self, plan):
+        super().__init__()
+        self.plan, self.k = plan, 0
+
+    def forward(self, obs):
+        q = torch.zeros(1, 5)
+        q[0, self.plan[min(self.k, len(self.plan) - 1)]] = 1.0
+        self.k += 1
+        return q
+
+
+def test_vehicle_velocity_response_is_the_env_first_order_lag(north_policy):
+    """The environment's velocity model (lag tau = 1 / MPC_XY_VEL_P_ACC) against the SITL
+    vehicle flying the navigator's setpoints east along the open south street."""
+    import math
+    plan = [2] * 5 + [4] * 3 + [3] * 4 + [4] * 2
+    params = ParamStore(airframe_params("camquad"))
+    params.set(NAV_RACER, DQN_RACER_ID)
+    r = InProcessRunner(load_course("neighborhood"), load_airframe("camquad"), SimConfig(seed=1),
+                        params=params)
+    seq = RaceSequencer(r.autopilot)
+    log = []
+    try:
+        while r.time_s < 30.0:
+            r.step()
+            seq.update(r.sim.time_us)
+            nav = r.autopilot.racers.active
+            if isinstance(nav, DqnRacer) and nav._net is not None \
+                    and not isinstance(nav._net, Scripted):
+                nav._net = Scripted(plan)
+            if isinstance(nav, DqnRacer) and nav.actions_taken:
+                log.append((r.time_s, *nav._v_sp, *r.sim.state.velocity_ned_mps[:2]))
+                if nav.actions_taken > len(plan):
+                    break
+    finally:
+        r.close()
+    a = np.array(log)
+    tau = config_for_airframe().tau_s
+    v, err = np.zeros(2), []
+    for i in range(1, len(a)):
+        v = v + (a[i, 1:3] - v) * (1.0 - math.exp(-(a[i, 0] - a[i - 1, 0]) / tau))
+        err.append(v - a[i, 3:5])
+    assert a[:, 2].max() == pytest.approx(2.5)  # the plan reached 2.5 m/s east
+    assert float(np.sqrt(np.mean(np.square(err)))) < 0.15  # m/s

@@ -1,0 +1,111 @@
+"""The track11 environment judges as the SITL's referee does (sitl/referee.py)."""
+import numpy as np
+import pytest
+
+from missions.course import load_course
+from policy.track11.env import ACTION_SETS, EnvConfig, EnvError, Track11Env
+from sitl.referee import ground_impact, segment_crosses_gate, sphere_hits
+from sitl.world import World
+from tests.referee_cases import REFEREE_CASES
+
+
+class RecordingEnv(Track11Env):
+    """Keeps every physics step's segment (start, end position, velocity at the end)."""
+
+    def _physics_step(self, cmd, h):
+        p0 = self.pos.copy()
+        super()._physics_step(cmd, h)
+        self.segments.append((p0, self.pos.copy(), self.vel.copy()))
+
+
+@pytest.mark.parametrize("track", ["track11-train", "track11-test"])
+def test_crossings_and_hits_agree_with_the_referee(track):
+    course = load_course(track)
+    world = World(course)
+    env = RecordingEnv(course, EnvConfig(), 16, seed=5, mode="test")
+    env.reset(start_gates=np.arange(16) % len(course.gates))
+    rng = np.random.default_rng(0)
+    seen = {"crossed": 0, "hit": 0}
+    for _ in range(60):
+        if not env.alive.any():
+            break
+        live, target = env.alive.copy(), env.target.copy()
+        env.segments = []
+        _, _, _, _, info = env.step(rng.choice([0, 0, 0, 1, 2, 3, 4, 5, 6], 16))
+        for i in np.flatnonzero(live):
+            verdicts = []
+            hit = False
+            for p0, p1, v in env.segments:
+                gate = course.gates[target[i]]
+                verdicts.append(segment_crosses_gate(p0[i], p1[i], gate, env.radius_m))
+                crossings = [segment_crosses_gate(p0[i], p1[i], g, env.radius_m)
+                             for g in course.gates]
+                hit |= bool(sphere_hits(world, p1[i], env.radius_m)) or "frame" in crossings \
+                    or ground_impact(p1[i], v[i], env.radius_m) \
+                    or not course.fence.contains(p1[i][0], p1[i][1], -p1[i][2])
+                if hit or verdicts[-1] == "pass":  # the decision's first event decides
+                    break
+            crossed = not hit and verdicts[-1] == "pass"
+            assert info["hit"][i] == hit
+            assert info["crossed"][i] == crossed
+            seen["crossed"] += crossed
+            seen["hit"] += hit
+    assert seen["crossed"] > 0 and seen["hit"] > 0  # both verdicts were exercised
+
+
+def test_shared_referee_cases_through_the_environment():
+    """A drone flown along each shared referee case's step sees the case's verdict."""
+    from missions.course import Course
+    base = load_course("track11-train")
+    for case in REFEREE_CASES:
+        if case.verdict not in ("pass", "frame") or "exactly" in case.name \
+                or "on the plane" in case.name:  # boundary cases need the exact end point
+            continue
+        other = base.gates[0].__class__(north_m=90.0, east_m=0.0, down_m=-2.0, yaw_deg=0.0,
+                                        width_m=1.5, height_m=1.5, thickness_m=0.1)
+        course = Course(**{**base.__dict__, "gates": (other, case.gate), "fence": None})
+        env = Track11Env(course, EnvConfig(), 1, mode="test")
+        env.reset(start_gates=np.array([0]))
+        env.radius_m = case.radius_m
+        env.pos[0], env.target[0] = case.p0_ned_m, 1
+        step = np.subtract(case.p1_ned_m, case.p0_ned_m)
+        env.vel[0] = step  # already at the setpoint: the step is p0 -> p1
+        env.cfg = EnvConfig(substeps=1, tau_xy_s=1e-6, tau_z_s=1e-6, decision_s=1.0,
+                            forward_mps=float(np.linalg.norm(step)))
+        env.actions = env.cfg.action_table()
+        env.yaw[0] = np.arctan2(step[1], step[0])
+        _, _, _, _, info = env.step(np.array([0]))
+        assert info["crossed"][0] == (case.verdict == "pass"), case.name
+        assert info["hit"][0] == (case.verdict == "frame"), case.name
+
+
+def test_actions_are_velocity_setpoints_followed_with_the_autopilot_lag():
+    env = Track11Env(load_course("track11-train"), EnvConfig(), 1)
+    env.reset(start_gates=np.array([0]))
+    env.step(np.array([0]))  # forward, 0.25 s
+    cfg = env.cfg
+    want = cfg.forward_mps * (1 - np.exp(-cfg.decision_s / cfg.tau_xy_s))
+    heading = np.array([np.cos(env.yaw[0]), np.sin(env.yaw[0])])
+    assert env.vel[0, :2] @ heading == pytest.approx(want, rel=1e-6)
+    assert set(ACTION_SETS) == {"forward", "commands"}
+    assert all(len(names) == 9 == len(units) for names, units in ACTION_SETS.values())
+    with pytest.raises(EnvError):
+        env.step(np.array([9]))
+    with pytest.raises(EnvError):
+        EnvConfig(action_set="joystick")
+
+
+def test_mirrored_course_turns_the_other_way_and_multi_env_keeps_the_api():
+    from policy.track11.augment import MultiCourseEnv, mirrored
+    course = load_course("track11-train")
+    m = mirrored(course, height_jitter_m=0.5, seed=1)
+    for g, h in zip(course.gates, m.gates):
+        assert (h.north_m, h.east_m, h.yaw_deg) == (g.north_m, -g.east_m, -g.yaw_deg)
+        assert abs(h.down_m - g.down_m) <= 0.5
+    assert m.fence.contains(0.0, -50.0, 5.0) and not m.fence.contains(0.0, 50.0, 5.0)
+    env = MultiCourseEnv([course, m], EnvConfig(), 5, seed=2)
+    obs = env.reset(seed=2)
+    assert env.num_envs == 5 and obs.shape == (5, 1, 24, 32)
+    obs, r, term, trunc, info = env.step(np.zeros(5, int))
+    assert obs.shape == (5, 1, 24, 32) and r.shape == term.shape == info["hit"].shape == (5,)
+    assert info["final_obs"].shape == obs.shape

@@ -1,0 +1,76 @@
+"""Tiny-budget smoke runs of the three seed 004 algorithms, the CLI and the results table."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from missions.course import load_course
+from policy.cli import main
+from policy.ppo import compute_gae
+from policy.track11 import a2c, dqn_task, ppo_discrete
+from policy.track11.common import load_policy, save_checkpoint
+from policy.track11.compare import ITEMS, markdown
+from policy.track11.evaluate import run_tests
+
+MODULES = {"ppo": ppo_discrete, "a2c": a2c, "dqn": dqn_task}
+
+
+@pytest.mark.parametrize("algo", ["ppo", "a2c", "dqn"])
+def test_tiny_training_run_saves_a_policy_that_flies_the_protocol(algo, tmp_path):
+    mod = MODULES[algo]
+    extra = {"num_steps": 32} if algo == "ppo" else {}
+    args = mod.Args(reward="rcm", state="mttm", total_timesteps=128, num_envs=2,
+                    eval_every_steps=64, out_dir=str(tmp_path), **extra)
+    net, keeper, folder, steps, wall = mod.train(args)
+    assert steps >= 64 and keeper.best is not None and keeper.best_state is not None
+    assert (folder / "progress.csv").exists()
+    ckpt = tmp_path / "w.pt"
+    save_checkpoint(ckpt, algo, args, args, keeper.best_state, {"global_step": steps})
+    pol = load_policy(ckpt)
+    assert pol.algo == algo and pol.config.state.method == "mttm"
+    assert pol.config.reward.method == "rcm"
+    obs = np.zeros((3, 2, 24, 32), np.uint8)
+    acts = pol.act(obs)
+    assert acts.shape == (3,) and acts.dtype.kind == "i" and acts.max() < 9
+    res = run_tests(pol.act, load_course("track11-test"), pol.config)
+    assert res["collision"] + res["untraversed"] + res["circuit"] == 11
+    assert 0 <= res["traversal"] <= 121
+
+
+def test_a2c_loss_is_the_paper_gradients():
+    logp = torch.tensor([-1.0, -2.0], requires_grad=True)
+    value = torch.tensor([0.5, 1.0], requires_grad=True)
+    adv, ret = torch.tensor([2.0, -1.0]), torch.tensor([1.5, 0.0])
+    loss, parts = a2c.a2c_loss(logp, torch.zeros(2), value, adv, ret, 0.5, 0.0)
+    loss.backward()
+    assert logp.grad.tolist() == pytest.approx([-1.0, 0.5])  # -A / B (eq. 11)
+    assert value.grad.tolist() == pytest.approx([-0.5, 0.5])  # vf (V - R) (eq. 12)
+    # lambda = 1: advantages are the n-step returns minus the values
+    r = torch.tensor([[1.0], [1.0]])
+    v = torch.tensor([[0.0], [0.0]])
+    a, ret = compute_gae(r, v, torch.zeros(2, 1), torch.tensor([10.0]), torch.zeros(1),
+                         0.5, 1.0)
+    assert ret[:, 0].tolist() == pytest.approx([1 + 0.5 * (1 + 0.5 * 10), 1 + 0.5 * 10])
+
+
+def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
+    save, out, ev = tmp_path / "p.pt", tmp_path / "t.json", tmp_path / "e.json"
+    code = main(["train", "track11", "--algo", "ppo", "--reward", "crm", "--state", "mstm",
+                 "--total-timesteps", "64", "--num-envs", "2", "--num-steps", "32",
+                 "--update-epochs", "1", "--out-dir", str(tmp_path), "--save", str(save),
+                 "--json", str(out)])
+    assert code == 0 and save.exists()
+    data = json.loads(out.read_text())
+    assert data["algo"] == "ppo" and set(data) >= {"train", "test", "training"}
+    assert main(["eval", "track11", "--checkpoint", str(save), "--track", "test",
+                 "--json", str(ev)]) == 0
+    res = json.loads(ev.read_text())["test"]
+    assert res == data["test"]  # deterministic policy, same protocol
+    text = markdown({("ppo", "crm", "mstm", "none"): data})
+    for item in ITEMS:
+        assert item in text
+    assert "PPO (paper T9)" in text and "track11-test" in text and "track11-train" in text
+    assert main(["train", "track11", "--algo", "ppo", "--reward", "nope"]) == 2
+    assert main(["eval", "track11", "--checkpoint", str(tmp_path / "missing.pt")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
