@@ -58,25 +58,37 @@ class GateRefiner:
         t = int(frame.time_us)
         if self._last_frame_us is not None and t <= self._last_frame_us:
             return []
-        self._last_frame_us = t
         dets = [d for d in detect_gates(frame.data) if d.complete]
-        if not dets:
-            return []
-        changed = []
+        found = self.observe_detections(dets, t, camera, position_ned_m, quat_wxyz, targets,
+                                        max_range_m)
+        return [i for i, (_k, fused) in found.items() if fused]
+
+    def observe_detections(self, dets, t_us: int, camera, position_ned_m, quat_wxyz, targets,
+                           max_range_m: float = MAX_RANGE_M) -> dict[int, tuple[int, bool]]:
+        """The same for detections already made of the frame taken at ``t_us`` (once per
+        frame time): ``{target: (index of the detection associated with it, fused)}``;
+        incomplete detections are skipped, ``fused`` is False for an outlier."""
+        if self._last_frame_us is not None and t_us <= self._last_frame_us:
+            return {}
+        self._last_frame_us = int(t_us)
+        far = min(max_range_m, MAX_RANGE_M)
+        found = {}
         for i in dict.fromkeys(targets):
             g = self.gates[i]
-            obs = [locate_gate(d, camera, position_ned_m, quat_wxyz, g.width_m, g.height_m,
-                               DEFAULT_BAR_M, t) for d in dets]
             best, best_d = None, ASSOC_RADIUS_M
-            for o in obs:
-                if o is None or not MIN_RANGE_M <= o.range_m <= min(max_range_m, MAX_RANGE_M):
+            for k, d in enumerate(dets):
+                if not d.complete:
                     continue
-                d = float(np.linalg.norm(o.center_ned_m - self._centre[i]))
-                if d < best_d and self._nearest(o.center_ned_m) == i:
-                    best, best_d = o, d
-            if best is not None and self._fuse(i, best):
-                changed.append(i)
-        return changed
+                o = locate_gate(d, camera, position_ned_m, quat_wxyz, g.width_m, g.height_m,
+                                DEFAULT_BAR_M, t_us)
+                if o is None or not MIN_RANGE_M <= o.range_m <= far:
+                    continue
+                dist = float(np.linalg.norm(o.center_ned_m - self._centre[i]))
+                if dist < best_d and self._nearest(o.center_ned_m) == i:
+                    best, best_d = (k, o), dist
+            if best is not None:
+                found[i] = (best[0], self._fuse(i, best[1]))
+        return found
 
     def _nearest(self, p: np.ndarray) -> int:
         return int(np.argmin([np.linalg.norm(p - c) for c in self._centre]))

@@ -54,11 +54,10 @@ import numpy as np
 from autopilot.messages import Setpoint, TrajectorySetpoint, VehicleEstimate
 from autopilot.mission import RaceMission
 from autopilot.navigator.base import NavContext, Navigator, NavigatorError, NavProgress
-from autopilot.navigator.gate_refiner import ASSOC_RADIUS_M, MAX_RANGE_M, MIN_RANGE_M, \
-    GateRefiner, DEFAULT_BAR_M
+from autopilot.navigator.gate_refiner import GateRefiner
 from autopilot.navigator.waypoint_racer import SectionParams
-from autopilot.params import ParamStore, declarations, declare
-from autopilot.perception import locate_gate
+from autopilot.params import ParamStore, declare
+from autopilot.perception.cnn_detector import VIS_DETECTOR
 from autopilot.perception.gate_grid import (box_grid, corners_box, level_corners,
                                             project_level)
 from missions.frames import quat_to_euler
@@ -91,12 +90,6 @@ VIS_APP_SEEN = declare("VIS_APP_SEEN", 1, min=0, max=1, is_int=True,
 VIS_ENTRY_M = declare("VIS_ENTRY_M", 0.0, unit="m", min=0.0, max=10.0,
                       description="Vision racer: Eq. 6 aims this far before the mapped gate "
                                   "along its mapped normal (0: at the gate, as seed 001)")
-if "VIS_DETECTOR" in declarations():  # the CNN detector's module may declare it first
-    VIS_DETECTOR = "VIS_DETECTOR"
-else:
-    VIS_DETECTOR = declare("VIS_DETECTOR", 0, min=0, max=1, is_int=True,
-                           description="Gate detector of the vision racer: 0 classical "
-                                       "(HSV), 1 CNN")
 
 PASS_WINDOW_M = 1.0
 FIX_FRESH_S = 0.25  # a frame older than this does not make a command
@@ -165,33 +158,6 @@ def _detector(params: ParamStore):
         return det
     from autopilot.perception import detect_gates
     return detect_gates
-
-
-class _Refiner(GateRefiner):
-    """The gate refiner fed with detections made once for the racer (not per frame again),
-    returning which detection was associated with each target."""
-
-    def observe_detections(self, dets, t_us, camera, pos, quat, targets) -> dict[int, int]:
-        if self._last_frame_us is not None and t_us <= self._last_frame_us:
-            return {}
-        self._last_frame_us = t_us
-        found = {}
-        for i in dict.fromkeys(targets):
-            g = self.gates[i]
-            best, best_d = None, ASSOC_RADIUS_M
-            for k, d in enumerate(dets):
-                if not d.complete:
-                    continue
-                o = locate_gate(d, camera, pos, quat, g.width_m, g.height_m, DEFAULT_BAR_M, t_us)
-                if o is None or not MIN_RANGE_M <= o.range_m <= MAX_RANGE_M:
-                    continue
-                dist = float(np.linalg.norm(o.center_ned_m - self._centre[i]))
-                if dist < best_d and self._nearest(o.center_ned_m) == i:
-                    best, best_d = (k, o), dist
-            if best is not None:
-                found[i] = best[0]
-                self._fuse(i, best[1])
-        return found
 
 
 class VisionRacer(Navigator):
@@ -264,7 +230,7 @@ class VisionRacer(Navigator):
         from policy.vision.actor import OnlineLearner, VisionWeightsError, load_actor
         self._race, self._mode = race, mode
         self._n, self._laps = len(race.gates), race.laps
-        self._refiner = _Refiner(race.gates)
+        self._refiner = GateRefiner(race.gates)
         self._detect = _detector(params)
         kept = online_path(race)
         path = kept if mode in (1, 2) and kept.exists() else \
@@ -292,8 +258,8 @@ class VisionRacer(Navigator):
         dets = self._detect(frame.data)
         q = est.quat_wxyz
         nxt = (self._gate + 1) % self._n
-        assoc = self._refiner.observe_detections(dets, t, cam, est.position_ned_m, q,
-                                                 (self._gate, nxt))
+        assoc = {i: k for i, (k, _fused) in self._refiner.observe_detections(
+            dets, t, cam, est.position_ned_m, q, (self._gate, nxt)).items()}
         gate = self._refiner.gate(self._gate)
         yaw = float(quat_to_euler(q)[2])
         fix = None

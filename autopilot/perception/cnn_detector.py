@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from autopilot.params import ParamStore, declarations, declare
+from autopilot.params import ParamStore, declare
 from autopilot.perception import gate_detector as classical
 from autopilot.perception.gate_detector import GateDetection
 
@@ -43,12 +43,9 @@ BORDER_PX = 1  # as the classical detector
 REFINE_PAD_PX = 4.0  # the window round a CNN box that the classical fit looks in
 REFINE_MIN_IOU = 0.7  # the classical fit must agree this well with the CNN's box
 
-if "VIS_DETECTOR" in declarations():  # a vision navigator may have declared it first
-    VIS_DETECTOR = "VIS_DETECTOR"
-else:
-    VIS_DETECTOR = declare("VIS_DETECTOR", 0, min=0, max=1, is_int=True,
-                           description="gate detector of vision navigators: 0 classical "
-                                       "(colour, contours, quad fit), 1 CNN")
+VIS_DETECTOR = declare("VIS_DETECTOR", 0, min=0, max=1, is_int=True,
+                       description="gate detector of vision navigators: 0 classical "
+                                   "(colour, contours, quad fit), 1 CNN")
 VIS_CNN_SCORE = declare("VIS_CNN_SCORE", 0.3, min=0.01, max=0.99,
                         description="CNN gate detector: lowest heat-map score reported")
 
