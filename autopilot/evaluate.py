@@ -129,15 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="write every run and the summary here")
     ap.add_argument("--markdown", action="store_true", help="print the summary as markdown")
     args = ap.parse_args(argv)
-    overrides = {}
-    for item in args.param:
-        name, sep, value = item.partition("=")
-        try:
-            overrides[name.strip()] = float(value)
-        except ValueError:
-            sep = ""
-        if not sep:
-            ap.error(f"--param {item!r}: expected NAME=VALUE with a number")
+    from autopilot.params import ParamError, parse_assignments
+    try:
+        overrides = parse_assignments(args.param)
+    except ParamError as e:
+        ap.error(str(e))
     jobs = [(c, s) for c in args.courses for s in range(args.seeds)]
     rows = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:

@@ -65,6 +65,22 @@ def declare(name: str, default: float, *, unit: str = "", min: float = -math.inf
     return name
 
 
+def parse_assignments(items) -> dict[str, float]:
+    """``["NAME=VALUE", ...]`` (command lines' ``--param``) -> ``{NAME: VALUE}``; a
+    :class:`ParamError` names the item that is not a name, ``=`` and a number."""
+    out = {}
+    for item in items:
+        name, sep, value = str(item).partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ParamError(f"--param {item!r}: expected NAME=VALUE with a number")
+        out[name.strip()] = number
+    return out
+
+
 def declarations() -> dict[str, ParamDecl]:
     return dict(sorted(_REGISTRY.items()))
 

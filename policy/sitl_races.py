@@ -111,12 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="set an autopilot parameter for every race (repeatable)")
     a = ap.parse_args(argv)
-    overrides = {}
-    for item in a.param:
-        name, sep, value = item.partition("=")
-        if not sep:
-            ap.error(f"--param {item!r}: expected NAME=VALUE")
-        overrides[name.strip()] = float(value)
+    from autopilot.params import ParamError, parse_assignments
+    try:
+        overrides = parse_assignments(a.param)
+    except ParamError as e:
+        ap.error(str(e))
     rows = run(a.courses, a.seeds, a.workers, overrides=overrides)
     sums = [summarize([r for r in rows if r["course"] == c]) for c in a.courses]
     print(table(sums))

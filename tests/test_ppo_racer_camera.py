@@ -95,3 +95,16 @@ def test_eval_sitl_command_writes_seed_002s_measures(tmp_path, capsys):
     bad.write_bytes(b"not a checkpoint")
     assert main(["eval", "ppo", "--course", "circle8", "--sitl", "--checkpoint", str(bad)]) == 2
     assert "bad.pt" in capsys.readouterr().err
+
+
+def test_param_assignments_of_the_evaluation_commands():
+    """``--param NAME=VALUE`` of autopilot.evaluate, policy.sitl_races and the vision
+    evaluation: one parser, one error naming the item."""
+    import pytest
+
+    from autopilot.params import ParamError, parse_assignments
+    assert parse_assignments(["EKF2_GPS_V_GATE=8", " RACE_VEL_MAX = 5.5"]) == {
+        "EKF2_GPS_V_GATE": 8.0, "RACE_VEL_MAX": 5.5}
+    for bad in ("RACE_VEL_MAX", "=3", "RACE_VEL_MAX=fast"):
+        with pytest.raises(ParamError, match=repr(bad).replace("'", ".")):
+            parse_assignments([bad])

@@ -95,16 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--label", default="classical (HSV)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    overrides = {}
-    for item in a.param:
-        name, sep, value = item.partition("=")
-        try:
-            overrides[name.strip()] = float(value)
-        except ValueError:
-            sep = ""
-        if not sep:
-            print(f"evaluate: --param {item!r}: expected NAME=VALUE", file=sys.stderr)
-            return 2
+    from autopilot.params import ParamError, parse_assignments
+    try:
+        overrides = parse_assignments(a.param)
+    except ParamError as e:
+        print(f"evaluate: {e}", file=sys.stderr)
+        return 2
     import autopilot.navigator  # noqa: F401  (declares the racers' parameters)
     from autopilot.params import declarations
     unknown = sorted(set(overrides) - set(declarations()))
