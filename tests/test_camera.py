@@ -165,6 +165,22 @@ def test_horizon_level_pitch_and_roll():
     assert (left - right) / 200.0 == pytest.approx(math.tan(math.radians(20.0)), abs=0.02)
 
 
+def test_sky_and_ground_follow_the_colour_table_pixel_for_pixel():
+    """The background is the colour table indexed by floor(128 (s + 1)), s the world-down
+    component of each pixel's unit ray (the one-call lookup against the plain formula)."""
+    world = make_world()
+    r = RgbRenderer(world, CameraModel.rgb())
+    for roll, pitch in ((0.0, 0.0), (25.0, -10.0), (-40.0, 30.0)):
+        q = euler_to_quat(math.radians(roll), math.radians(pitch), 0.3)
+        r_wc, _ = camera_pose(r.model, [0.0, 0.0, -2.0], q)
+        img = r.render([0.0, 0.0, -2.0], q)
+        s = (r._unit_rays.astype(float) @ r_wc[2]).reshape(img.shape[:2])
+        idx = np.clip(np.floor(128.0 * (s + 1.0)), 0, 255).astype(int)
+        expected = r._lut.reshape(256, 3)[idx]
+        # float32 rays in the renderer: a pixel whose index sits on a bin edge may differ
+        assert (np.abs(img.astype(int) - expected).max(axis=2) > 0).mean() < 1e-3
+
+
 def test_materials_have_distinct_colours():
     world = make_world(
         [{"north_m": 6.0, "east_m": -3.0, "down_m": -2.0}],

@@ -73,14 +73,18 @@ class GateRefiner:
         self._last_frame_us = int(t_us)
         far = min(max_range_m, MAX_RANGE_M)
         found = {}
+        located: dict[tuple, object] = {}  # one PnP per detection and gate size
         for i in dict.fromkeys(targets):
             g = self.gates[i]
             best, best_d = None, ASSOC_RADIUS_M
             for k, d in enumerate(dets):
                 if not d.complete:
                     continue
-                o = locate_gate(d, camera, position_ned_m, quat_wxyz, g.width_m, g.height_m,
-                                DEFAULT_BAR_M, t_us)
+                key = (k, g.width_m, g.height_m)
+                if key not in located:
+                    located[key] = locate_gate(d, camera, position_ned_m, quat_wxyz, g.width_m,
+                                               g.height_m, DEFAULT_BAR_M, t_us)
+                o = located[key]
                 if o is None or not MIN_RANGE_M <= o.range_m <= far:
                     continue
                 dist = float(np.linalg.norm(o.center_ned_m - self._centre[i]))
