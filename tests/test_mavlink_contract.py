@@ -36,8 +36,11 @@ COURSE = load_course("circle8")
 
 
 @pytest.fixture(scope="module")
-def v():
-    with vehicle() as veh:
+def v(tmp_path_factory):
+    # the autopilot's verbose log, for the diagnosis of the intermittent RTL defect below
+    log = tmp_path_factory.mktemp("contract") / "autopilot_stderr.txt"
+    with vehicle("--verbose", stderr_file=log) as veh:
+        veh.stderr_path = log
         yield veh
 
 
@@ -373,7 +376,11 @@ def test_mavsdk_action_params_telemetry_and_flight(v, gcs):
                 # Known defect, open: now and then the first RTL request is acknowledged
                 # but the mode stays HOLD (seen at af226c1 too, 4 of 6 runs in isolation on
                 # 2026-12-14, none in earlier CI runs). The second request must work.
-                print("RTL: the first request left the mode in HOLD; asking again")
+                print("RTL: the first request left the mode in HOLD; asking again. The "
+                      "autopilot's mode and command log lines:")
+                lines = v.stderr_path.read_text(errors="replace").splitlines()
+                print("\n".join(ln for ln in lines[-400:] if any(
+                    k in ln for k in ("Mode", "RTL", "denied", "failsafe", "ommand"))))
                 await act.return_to_launch()
                 await until(rtl, 5.0, "RETURN_TO_LAUNCH", 0.05)
 

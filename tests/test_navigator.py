@@ -440,7 +440,7 @@ def test_blend_weights_and_yaw_wrap():
 
 # --------------------------------------------------------------------------- tasks
 def test_takeoff_climbs_vertically_at_tko_speed_and_is_done_at_altitude():
-    ctx = context(Mission(), {"MIS_TAKEOFF_ALT": 3.0})
+    ctx = context(Mission(), {"MIS_TAKEOFF_ALT": 3.0, "MIS_TKO_SWEEP": 0.0})  # yaw held
     pm = PointMass([1.0, 2.0, 0.0], yaw=0.7)
     task = Takeoff()
     log = run(task, pm, ctx, 10.0, until=lambda: task.done)
@@ -450,6 +450,23 @@ def test_takeoff_climbs_vertically_at_tko_speed_and_is_done_at_altitude():
     assert all(sp.yaw_rad == pytest.approx(0.7) for *_, sp in log)
     run(task, pm, ctx, 5.0)
     assert abs(-pm.p[2] - 3.0) < 0.05 and np.allclose(pm.p[:2], [1.0, 2.0], atol=1e-6)
+
+
+def test_takeoff_sweeps_its_yaw_right_and_back_and_ends_only_after_the_sweep():
+    """The estimator manoeuvre: out to +MIS_TKO_SWEEP at the tasks' 60 deg/s and back to the
+    start yaw; a climb that is over first waits for it."""
+    ctx = context(Mission(), {"MIS_TAKEOFF_ALT": 1.0, "MIS_TKO_SWEEP": 45.0})
+    pm = PointMass([1.0, 2.0, 0.0], yaw=0.7)
+    task = Takeoff()
+    log = run(task, pm, ctx, 10.0, until=lambda: task.done)
+    yaw = np.array([wrap_pi(sp.yaw_rad - 0.7) for *_, sp in log])
+    t_s = np.array([t for t, *_ in log]) * 1e-6
+    assert yaw.max() == pytest.approx(math.radians(45.0))
+    assert yaw.min() >= -1e-9 and yaw[-1] == pytest.approx(0.0, abs=1e-9)  # right, then back
+    assert np.abs(np.diff(yaw)).max() <= math.radians(60.0) * NAV_DT_US * 1e-6 + 1e-9
+    at_alt = t_s[np.flatnonzero(-np.array([p[2] for _, p, _, _ in log]) >= 0.5)[0]]
+    assert at_alt < 1.2 and t_s[-1] >= 1.5 - 0.03  # 2 x 45 deg at 60 deg/s
+    assert all(np.allclose(sp.position_ned_m[:2], [1.0, 2.0]) for *_, sp in log)
 
 
 def test_takeoff_uses_the_race_takeoff_altitude():
