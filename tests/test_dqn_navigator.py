@@ -29,17 +29,24 @@ class Recorder(torch.nn.Module):
         return self.net(obs)
 
 
-@pytest.fixture()
-def north_policy(tmp_path, monkeypatch):
-    """A joint network whose greedy action is always 0 (+0.5 m/s north)."""
+def constant_policy(tmp_path, monkeypatch, action: int, scenario: int):
+    """A joint network whose greedy action is always ``action``, flown via DQN_WEIGHTS."""
     torch.manual_seed(0)
     net = JointNet()
     with torch.no_grad():
-        net.head.advantage.bias[:] = torch.tensor([1e3, 0.0, 0.0, 0.0, 0.0])
-    path = tmp_path / "dqn_scenario1.pt"
-    save_checkpoint(path, net, config_for_airframe(), 1, {}, {})
+        bias = torch.zeros(5)
+        bias[action] = 1e3
+        net.head.advantage.bias[:] = bias
+    path = tmp_path / f"dqn_scenario{scenario}.pt"
+    save_checkpoint(path, net, config_for_airframe(), scenario, {}, {})
     monkeypatch.setenv("DQN_WEIGHTS", str(path))
     return path
+
+
+@pytest.fixture()
+def north_policy(tmp_path, monkeypatch):
+    """Always action 0: +0.5 m/s north."""
+    return constant_policy(tmp_path, monkeypatch, 0, 1)
 
 
 def test_registered_as_nav_racer_2():
@@ -145,3 +152,60 @@ def test_vehicle_velocity_response_is_the_env_first_order_lag(north_policy):
         err.append(v - a[i, 3:5])
     assert a[:, 2].max() == pytest.approx(2.5)  # the plan reached 2.5 m/s east
     assert float(np.sqrt(np.mean(np.square(err)))) < 0.15  # m/s
+
+
+def test_fence_velocity_limit_caps_the_speed_towards_each_edge():
+    from autopilot.commander.geofence import fence_velocity_limit
+    from missions.course import Fence
+    box = Fence(((-10.0, -10.0), (-10.0, 10.0), (10.0, 10.0), (10.0, -10.0)), 0.0, 6.0)
+    # 3 m/s east, 4 m from the east edge, margin 1 m, 1.5 m/s^2: sqrt(2 * 1.5 * 3) = 3.0 m/s
+    assert fence_velocity_limit(0.0, 6.0, [1.0, 3.0], box, 1.0, 1.5) == pytest.approx([1.0, 3.0])
+    # 2 m from it: the eastward part is cut to sqrt(3) m/s, the northward part kept
+    assert fence_velocity_limit(0.0, 8.0, [1.0, 3.0], box, 1.0, 1.5) == pytest.approx(
+        [1.0, 3.0 ** 0.5])
+    # within the margin: nothing towards the edge, away from it is free
+    assert fence_velocity_limit(0.0, 9.5, [0.0, 2.0], box, 1.0, 1.5) == pytest.approx([0.0, 0.0])
+    assert fence_velocity_limit(0.0, 9.5, [0.0, -2.0], box, 1.0, 1.5) == pytest.approx(
+        [0.0, -2.0])
+    # a corner caps both axes
+    assert fence_velocity_limit(9.5, 9.5, [2.0, 2.0], box, 1.0, 1.5) == pytest.approx([0.0, 0.0])
+    # outside (east of the box): only the motion further out is removed
+    assert fence_velocity_limit(0.0, 11.0, [1.0, 2.0], box, 1.0, 1.5) == pytest.approx([1.0, 0.0])
+    assert fence_velocity_limit(0.0, 11.0, [1.0, -2.0], box, 1.0, 1.5) == pytest.approx(
+        [1.0, -2.0])
+    # margin 0: no cap; no fence: no cap
+    assert fence_velocity_limit(0.0, 9.5, [0.0, 2.0], box, 0.0, 1.5) == pytest.approx([0.0, 2.0])
+    assert fence_velocity_limit(0.0, 9.5, [0.0, 2.0], None, 1.0, 1.5) == pytest.approx([0.0, 2.0])
+
+
+@pytest.fixture()
+def east_policy(tmp_path, monkeypatch):
+    """Always action 2: +0.5 m/s east, into the fence."""
+    return constant_policy(tmp_path, monkeypatch, 2, 0)
+
+
+def test_a_policy_flying_at_the_fence_stops_inside_it(east_policy):
+    """The real autopilot and SITL: a policy that only ever asks for more speed east flies
+    the south street to the east fence (32 m) and stops short of it, with no breach."""
+    course = load_course("neighborhood")
+    params = ParamStore(airframe_params("camquad"))
+    params.set(NAV_RACER, DQN_RACER_ID)
+    params.set(NAV_DQN_SCEN, 0)
+    r = InProcessRunner(course, load_airframe("camquad"), SimConfig(seed=3), params=params)
+    seq = RaceSequencer(r.autopilot)
+    east_max = max(e for _, e in course.fence.polygon_ne_m)
+    fastest = 0.0
+    try:
+        while r.time_s < 32.0:
+            r.step()
+            seq.update(r.sim.time_us)
+            fastest = max(fastest, float(r.sim.state.velocity_ned_mps[1]))
+            assert r.autopilot.status.failsafe_mode is None, r.autopilot.status.failsafe_cause
+    finally:
+        r.close()
+    res = r.sim.referee.result()
+    east = float(r.sim.state.position_ned_m[1])
+    assert res.fence_exits == 0 and not res.collisions
+    assert fastest > 2.0  # it did fly at the fence at speed
+    assert east_max - 1.6 < east < east_max - 0.3, east  # stopped about NAV_DQN_GF_M short
+    assert abs(float(r.sim.state.velocity_ned_mps[1])) < 0.2

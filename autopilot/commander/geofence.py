@@ -127,3 +127,56 @@ def combine(*statuses: FenceStatus) -> FenceStatus:
         return FenceStatus(True, max(s.distance_m for s in breached),
                            "; ".join(s.reason for s in breached))
     return FenceStatus(False, max((s.distance_m for s in statuses), default=-math.inf))
+
+
+
+def _nearest_on_edge(north_m: float, east_m: float, a, b) -> tuple[float, float]:
+    (n1, e1), (n2, e2) = a, b
+    dn, de = n2 - n1, e2 - e1
+    len2 = dn * dn + de * de
+    t = 0.0 if len2 == 0 else ((north_m - n1) * dn + (east_m - e1) * de) / len2
+    t = min(1.0, max(0.0, t))
+    return n1 + t * dn - north_m, e1 + t * de - east_m
+
+
+def fence_velocity_limit(north_m: float, east_m: float, v_ne_mps, fence: Fence | None,
+                         margin_m: float, decel_mps2: float) -> np.ndarray:
+    """A horizontal velocity setpoint that can still stop ``margin_m`` inside the fence
+    (a predictive geofence, as PX4's GF_PREDICT, for navigators that command velocities).
+
+    For every edge of the polygon, with ``d`` the distance to its nearest point and ``u`` the
+    unit vector towards that point, the speed towards it is capped so that braking at
+    ``decel_mps2`` stops the vehicle ``margin_m`` short:
+
+        v . u <= sqrt(2 decel max(d - margin, 0))
+
+    The excess is removed along ``u`` only, so the vehicle still slides along the fence.
+    Outside the polygon only the motion further out (away from the nearest edge) is removed;
+    the commander's fence failsafe deals with the breach. Returns (2,)."""
+    v = np.array(v_ne_mps, dtype=float).reshape(2)
+    if fence is None or margin_m <= 0.0:
+        return v
+    poly = fence.polygon_ne_m
+    edges = [(poly[i], poly[(i + 1) % len(poly)]) for i in range(len(poly))]
+    if not point_in_polygon(north_m, east_m, poly):
+        u = np.array(min((_nearest_on_edge(north_m, east_m, a, b) for a, b in edges),
+                         key=lambda w: math.hypot(*w)))
+        d = float(np.linalg.norm(u))
+        if d > 1e-9 and float(v @ u) < 0.0:  # u points back in
+            v -= float(v @ u) / (d * d) * u
+        return v
+    for a, b in edges:
+        u = np.array(_nearest_on_edge(north_m, east_m, a, b))
+        d = float(np.linalg.norm(u))
+        if d < 1e-9:  # on the edge: towards the outside is the normal that leaves the polygon
+            nrm = np.array([b[1] - a[1], a[0] - b[0]], dtype=float)
+            nrm /= float(np.linalg.norm(nrm)) or 1.0
+            probe = 1e-6 * nrm
+            u = nrm if not point_in_polygon(north_m + probe[0], east_m + probe[1], poly) else -nrm
+        else:
+            u /= d
+        cap = math.sqrt(2.0 * decel_mps2 * max(d - margin_m, 0.0))  # Torricelli: v^2 = 2 a s
+        toward = float(v @ u)
+        if toward > cap:
+            v -= (toward - cap) * u
+    return v

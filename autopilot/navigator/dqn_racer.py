@@ -15,8 +15,12 @@ course's goal) at the goal's altitude, inside the uploaded fence:
   goal's altitude (position only vertically: the horizontal position part is the estimate
   itself, so it adds nothing) and the heading held at take-over.
 
-The commander's geofence failsafe stays underneath: a breach switches the vehicle to its
-``GF_ACTION`` whatever the policy asks. Within the goal's radius the navigator reports the
+Two fence layers sit under the policy. The emitted velocity is capped so that the vehicle
+can still stop ``NAV_DQN_GF_M`` inside the fence at ``GF_PREDICT_DECEL_MPS2``
+(:func:`autopilot.commander.geofence.fence_velocity_limit`: the policy keeps its own
+setpoint, which it observes through the estimated velocity); and the commander's geofence
+failsafe stays underneath: a breach switches the vehicle to its ``GF_ACTION`` whatever the
+policy asks. Within the goal's radius the navigator reports the
 mission finished and flies on to the goal itself, where it holds; the race sequence then
 lands.
 
@@ -33,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.commander.geofence import fence_velocity_limit
 from autopilot.messages import Setpoint, TrajectorySetpoint, VehicleEstimate
 from autopilot.navigator.base import NavContext, Navigator, NavigatorError, NavProgress
 from autopilot.params import declare
@@ -44,6 +49,11 @@ WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "policy" / "weights" / "dqn"
 NAV_DQN_SCEN = declare("NAV_DQN_SCEN", 2, min=0, max=2, is_int=True,
                        description="DQN navigator: policy trained with this many random drones "
                                    "(policy/weights/dqn/dqn_scenarioN.pt)")
+NAV_DQN_GF_M = declare("NAV_DQN_GF_M", 1.0, unit="m", min=0.0, max=20.0,
+                       description="DQN navigator: its velocity setpoint is capped so that the "
+                                   "vehicle can stop this far inside the fence (0: no cap; the "
+                                   "commander's fence failsafe acts either way)")
+GF_PREDICT_DECEL_MPS2 = 1.5  # the braking the cap assumes (half MPC_ACC_HOR's 3 m/s^2)
 _CACHE: dict[str, object] = {}
 
 
@@ -129,10 +139,11 @@ class DqnRacer(Navigator):
             self._next_us = (now_us if self._next_us is None else self._next_us) \
                 + int(cfg.dt_s * 1e6)
             self._act(frame, p, v, goal, ctx)
+        v_ne = fence_velocity_limit(p[0], p[1], self._v_sp, ctx.fence,
+                                    float(ctx.params[NAV_DQN_GF_M]), GF_PREDICT_DECEL_MPS2)
         return Setpoint(trajectory=TrajectorySetpoint(
             position_ned_m=np.array([p[0], p[1], goal[2]]),
-            velocity_ned_mps=np.array([self._v_sp[0], self._v_sp[1], 0.0]),
-            yaw_rad=self._yaw))
+            velocity_ned_mps=np.array([v_ne[0], v_ne[1], 0.0]), yaw_rad=self._yaw))
 
     def _act(self, frame, p, v, goal, ctx: NavContext) -> None:
         from policy.dqn import greedy
