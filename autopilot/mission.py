@@ -41,6 +41,7 @@ class RaceMission:
     takeoff_alt_m: float | None = None  # None: MIS_TAKEOFF_ALT
     goal_ned_m: np.ndarray | None = None  # (3,) a course's goal (seed 003), flown after the gates
     goal_radius_m: float = 0.0  # the goal counts as reached within this distance
+    goal_yaw_rad: float | None = None  # heading held on the way to the goal (the course's start)
 
     def sequence(self) -> list[tuple[int, int]]:
         """(lap, gate index) in flight order."""
@@ -71,4 +72,6 @@ def race_mission_from_course(course: Course, noisy_map: bool = True) -> Mission:
     # a goal course (the neighbourhood) takes off to the goal's altitude and flies to the goal
     return Mission(race=RaceMission(gates, course.laps, takeoff_alt_m=-goal.down_m,
                                     goal_ned_m=np.array([goal.north_m, goal.east_m, goal.down_m]),
-                                    goal_radius_m=goal.radius_m), fence=course.fence)
+                                    goal_radius_m=goal.radius_m,
+                                    goal_yaw_rad=math.radians(course.start.yaw_deg)),
+                   fence=course.fence)

@@ -84,6 +84,7 @@ def test_dqn_navigator_flies_velocity_setpoints_from_depth_frames(north_policy):
     sp = r.autopilot.setpoint.trajectory
     assert sp.velocity_ned_mps[:2].tolist() == pytest.approx([2.0, 0.0])
     assert sp.position_ned_m[2] == pytest.approx(course.goal.down_m)
+    assert sp.yaw_rad == pytest.approx(0.0)  # the start yaw, whatever the take-off left
     v = r.sim.state.velocity_ned_mps
     assert v[0] > 0.5 and abs(v[1]) < 0.5  # the vehicle answers: flying north
     assert -r.sim.state.position_ned_m[2] == pytest.approx(3.0, abs=0.6)
@@ -101,6 +102,7 @@ def test_mission_carries_the_goal():
     m = race_mission_from_course(load_course("neighborhood"))
     assert m.race.goal_ned_m.tolist() == [50.0, 0.0, -3.0] and m.race.goal_radius_m == 2.0
     assert m.race.takeoff_alt_m == 3.0 and m.fence is not None
+    assert m.race.goal_yaw_rad == 0.0  # the course's start yaw, the environment's heading
     assert race_mission_from_course(load_course("circle4")).race.goal_ned_m is None
     assert np.isfinite(m.race.goal_ned_m).all()
 

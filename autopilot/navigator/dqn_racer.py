@@ -13,7 +13,10 @@ course's goal) at the goal's altitude, inside the uploaded fence:
   keeps it), each axis clipped as in training;
 * it emits a :class:`~autopilot.messages.TrajectorySetpoint`: that horizontal velocity, the
   goal's altitude (position only vertically: the horizontal position part is the estimate
-  itself, so it adds nothing) and the heading held at take-over.
+  itself, so it adds nothing) and the heading its environment flew, the course's start yaw
+  (``RaceMission.goal_yaw_rad``; the heading at take-over when a mission has none). The
+  policies are sensitive to it: held from a take-over heading up to 3 deg off the start
+  yaw, 0 of 9 sample SITL episodes reached the goal, against 8 of 9 with the start yaw.
 
 Two fence layers sit under the policy. The emitted velocity is capped so that the vehicle
 can still stop ``NAV_DQN_GF_M`` inside the fence at ``GF_PREDICT_DECEL_MPS2``
@@ -122,9 +125,12 @@ class DqnRacer(Navigator):
         goal = np.asarray(race.goal_ned_m, float)
         p = np.asarray(est.position_ned_m, float)
         v = np.asarray(est.velocity_ned_mps, float)
-        if self._yaw is None:
-            w, x, y, z = (float(c) for c in est.quat_wxyz)
-            self._yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        if self._yaw is None:  # the heading its environment flew: the course's start yaw
+            if race.goal_yaw_rad is not None:
+                self._yaw = float(race.goal_yaw_rad)
+            else:  # a mission without one: the heading at take-over
+                w, x, y, z = (float(c) for c in est.quat_wxyz)
+                self._yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         if not self._finished and float(np.linalg.norm(goal - p)) <= race.goal_radius_m:
             self._finished = True
         if self._finished:

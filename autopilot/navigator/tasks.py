@@ -235,7 +235,8 @@ class Takeoff(Task):
         self._sweep_out = self._sweep_rad > 0.0
 
     def _sweep_yaw(self) -> tuple[float, bool]:
-        """The yaw the sweep asks for now, and whether the sweep is over."""
+        """The yaw the sweep asks for now, and whether the sweep is over (the setpoint back
+        at the start yaw; the vehicle follows it within about 0.3 s)."""
         if self._sweep_rad <= 0.0:
             return self._yaw, True
         turned = wrap_pi(self._yaw_out - self._yaw)  # the rate-limited yaw flown so far
