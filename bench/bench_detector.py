@@ -9,8 +9,10 @@ the classical quad. Frames/s is the whole call as a navigator makes it (the CNN 
 default score threshold 0.3: resize, network, decoding, records) on one torch thread, frame
 after frame, by the wall clock and per second of the thread's own CPU time (what one core
 gives when other processes share it). "corner err" is the median distance of the four outer
-corners from the true ones, over complete gates matched at IoU >= 0.5 (the CNN's boxes, hence its
-mAP, are the same with or without corner refinement).
+corners from the true ones, over complete gates matched at IoU >= 0.5. The CNN runs twice: with
+the network's own boxes and corners, and as deployed (``refine``: boxes snapped to the
+gate-colour pixels, soft-NMS, corners from the classical fit in each box,
+:mod:`autopilot.perception.cnn_detector`).
 
     python -m bench.bench_detector [--data runs/gate_dataset/heldout.npz] [--frames 1500]
 """
@@ -112,9 +114,10 @@ def main(argv=None) -> int:
     cnn_refined = CnnGateDetector(a.weights, refine=True)
     for _ in range(20):  # warm-up
         cnn.detect(data["images"][0])
-    rows = [measure(f"CNN (GateNet, {a.weights.name}), network corners", cnn_boxes(cnn),
-                    cnn.detect, data, index, n),
-            measure("CNN, corners refined by the classical fit in each box (default)",
+    rows = [measure(f"CNN (GateNet, {a.weights.name}), network boxes and corners",
+                    cnn_boxes(cnn), cnn.detect, data, index, n),
+            measure("CNN, boxes snapped to the gate pixels, soft-NMS, corners by the "
+                    "classical fit (default)",
                     cnn_boxes(cnn_refined), cnn_refined.detect, data, index, n),
             measure("classical (HSV, contours, quad fit)", classical_boxes, detect_gates, data,
                     index, n)]

@@ -21,9 +21,10 @@ from policy.detector.metrics import evaluate
 from sitl.camera import CameraModel, RgbRenderer
 from sitl.world import World
 
-# the committed weights measured mAP@0.5 0.867 on the 1,500 held-out frames (docs/results.md)
-# and 0.877 on the fresh 120 frames rendered here; the check allows a few points below that
-MIN_MAP50 = 0.83
+# the committed weights' own boxes measured mAP@0.5 0.917 on the 1,500 held-out frames
+# (docs/results.md) and 0.926 on the fresh 120 frames rendered here; the check allows a few
+# points below that
+MIN_MAP50 = 0.88
 
 
 def _facing_pose(gate, dist_m: float):
@@ -114,7 +115,7 @@ def test_wrapper_returns_the_classical_records_and_the_parameter_picks(fresh_hel
     assert all(isinstance(d, CnnGateDetection) and isinstance(d, GateDetection) for d in out)
     assert [d.area_px for d in out] == sorted((d.area_px for d in out), reverse=True)
     for d in out:
-        assert d.corners_px.shape == (4, 2) and 0.3 <= d.score <= 1.0
+        assert d.corners_px.shape == (4, 2) and 0.0 < d.score <= 1.0
         assert d.center_px.shape == (2,)
     assert gate_detector(ParamStore()) is detect_gates  # classical by default
     cnn = gate_detector(ParamStore({VIS_DETECTOR: 1}))
@@ -140,6 +141,73 @@ def test_tiny_training_run_end_to_end(tmp_path):
     out = det.detect(ds.load(tmp_path / "heldout.npz")["images"][0], 0.01)
     assert isinstance(out, list)
     assert tr.main(["--data", str(tmp_path / "nothing")]) == 2
+    # a second stage with a full-resolution stem, started from the downsampling model
+    save2 = tmp_path / "gate_full.pt"
+    assert tr.main(["--data", str(tmp_path), "--steps", "2", "--batch-size", "4",
+                    "--time-budget-s", "0", "--full-res", "8", "--init", str(save),
+                    "--save", str(save2)]) == 0
+    det2 = CnnGateDetector(save2)
+    assert det2.model.full_res == 8 and det2.meta["init_meta"]["steps"] == 3
+    assert isinstance(det2.detect(ds.load(tmp_path / "heldout.npz")["images"][0], 0.01), list)
+
+
+def test_full_resolution_stem_starts_as_the_area_average():
+    import torch
+    from policy.detector.model import GateNet, to_input
+    half = GateNet()
+    full = GateNet(full_res=8)
+    tr.init_from(full, half.state_dict())
+    np.testing.assert_array_equal(full.stem[0][0].weight[:, :3].detach(),
+                                  half.stem[0][0].weight.detach())
+    assert float(full.stem[0][0].weight[:, 3:].detach().abs().sum()) == 0.0  # new channels unread
+    img = np.random.default_rng(0).integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    x = torch.from_numpy(img).permute(2, 0, 1)[None].float() / 255.0 - 0.5
+    conv = full.full[0](x)[0, :3].detach().numpy()  # before its BatchNorm
+    avg = to_input(img).astype(float).transpose(2, 0, 1) / 255.0 - 0.5
+    np.testing.assert_allclose(conv, avg, atol=2e-3)  # to_input rounds to uint8
+
+
+def test_box_nms_keeps_a_second_gate_one_cell_away():
+    import torch
+    from policy.detector.model import N_OUT, decode, grid_shapes
+    outs = [torch.full((1, N_OUT, r, c), -8.0) for r, c in grid_shapes()]
+    for o in outs:
+        o[:, 1:] = 0.0  # centre offsets 0, size one cell (log 0)
+    # two 16-px gates whose centres fall in neighbouring stride-8 cells
+    outs[0][0, 0, 10, 10], outs[0][0, 0, 10, 12] = 3.0, 2.0
+    outs[0][0, 3:5, 10, [10, 12]] = float(np.log(2.0))
+    outs[0][0, 0, 10, 11] = 2.5  # the ridge between them: the first gate's box again
+    outs[0][0, 1, 10, 11], outs[0][0, 3:5, 10, 11] = -1.0, float(np.log(2.0))
+    assert len(decode(outs, peak_window=3, nms_iou=0.6)[0]["boxes"]) == 1  # CenterNet peaks
+    boxes = decode(outs)[0]["boxes"]  # every cell, box NMS at IoU 0.5
+    assert len(boxes) == 2
+    np.testing.assert_allclose(sorted(boxes[:, 0]), [72.0, 88.0])
+
+
+def test_soft_nms_lowers_an_overlapping_box_and_drops_a_duplicate():
+    from policy.detector.model import soft_nms
+    boxes = np.array([[0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 9.0],  # IoU 0.9: dropped
+                      [5.0, 0.0, 15.0, 10.0],  # IoU 1/3 with the first: score x 2/3
+                      [50.0, 50.0, 60.0, 60.0]])  # apart: untouched
+    keep, scores = soft_nms(boxes, np.array([0.9, 0.8, 0.75, 0.6]))
+    assert keep.tolist() == [0, 3, 2]
+    np.testing.assert_allclose(scores, [0.9, 0.6, 0.75 * (1 - 1 / 3)])
+
+
+def test_box_snaps_to_the_gate_pixels_and_keeps_hidden_edges():
+    mask = np.zeros((240, 320), np.uint8)
+    mask[100:140, 50:90] = 255
+    mask[110:130, 60:80] = 0  # a square gate frame, pixels 50..89 x 100..139
+    snapped = cnn_detector.snap_box(mask, np.array([48.5, 101.0, 91.5, 138.0]))
+    np.testing.assert_allclose(snapped, [50.5, 100.5, 89.5, 139.5])  # half a pixel inside
+    # the right part hidden: the right edge keeps the network's guess
+    hidden = mask.copy()
+    hidden[:, 80:] = 0
+    snapped = cnn_detector.snap_box(hidden, np.array([48.5, 101.0, 91.5, 138.0]))
+    np.testing.assert_allclose(snapped, [50.5, 100.5, 91.5, 139.5])
+    # nothing of the gate's colour in the window: unchanged
+    box = np.array([200.0, 20.0, 230.0, 50.0])
+    np.testing.assert_array_equal(cnn_detector.snap_box(mask, box), box)
 
 
 def test_encoded_targets_put_each_gate_on_its_level():
@@ -156,6 +224,24 @@ def test_encoded_targets_put_each_gate_on_its_level():
     assert lv[1]["reg"][2, 5, 8] == pytest.approx(math.log(70 / 16))
     np.testing.assert_allclose(lv[1]["reg"][4:6, 5, 8], [-0.5, -0.5])  # TL corner, in box sizes
     assert lv[2]["corner_mask"].sum() == 0  # clipped gate: no corner targets
+
+
+def test_neighbour_cells_learn_the_same_box_unless_another_gate_owns_them():
+    boxes = np.array([[10.0, 10.0, 30.0, 30.0], [26.0, 10.0, 46.0, 30.0]])  # centres 2 cells apart
+    corners = np.stack([np.array([[b[0], b[1]], [b[2], b[1]], [b[2], b[3]], [b[0], b[3]]])
+                        for b in boxes])
+    lv = tr.encode(boxes, np.zeros(2, bool), corners, np.ones(2, bool), np.array([50, 60]),
+                   neighbours=0.5)[0]
+    assert lv["reg_mask"][2, 2] == 1.0 and lv["reg_mask"][2, 4] == 1.0  # the two centres
+    assert lv["reg_mask"].sum() == 2 + 13 * 0.5  # the 3 x 5 cells round them, centres 1
+    # a neighbour's offset points back to its gate's centre (20, 20) in cells of 8 px
+    assert lv["reg"][0, 2, 1] == pytest.approx(20 / 8 - 1)
+    assert lv["reg"][1, 1, 2] == pytest.approx(20 / 8 - 1)
+    np.testing.assert_allclose(lv["reg"][2:, 3, 1], lv["reg"][2:, 2, 2])  # same size, corners
+    # the shared column between them goes to the more visible gate (the second)
+    assert lv["reg"][0, 2, 3] == pytest.approx(36 / 8 - 3)
+    assert tr.encode(boxes, np.zeros(2, bool), corners, np.ones(2, bool),
+                     np.array([50, 60]))[0]["reg_mask"].sum() == 2  # default: centres only
 
 
 def test_corner_refinement_snaps_to_the_rendered_gate():

@@ -5,7 +5,8 @@
 
 Loss (Zhou et al. 2019, "Objects as Points"): the penalty-reduced focal loss on the centre
 heat map (their eq. 1, alpha 2, beta 4) plus L1 losses on the centre offset (eq. 2), on the
-log box size and on the corner offsets, at each gate's centre cell of its level. Corners are
+log box size and on the corner offsets, at each gate's centre cell of its level (and, with
+``--reg-neighbours``, at the cells round it). Corners are
 learned from complete gates only (a clipped gate's corners are outside the image). The frames
 are mirrored left-right at random (corners re-ordered), the only augmentation: the test frames
 come from the same renderer.
@@ -60,6 +61,14 @@ class Args:
     """evaluate on the first N held-out frames at the end (0: all)"""
     init: str = ""
     """start from this model's weights (a second stage of training) instead of at random"""
+    full_res: int = 0
+    """channels of a stride-2 conv on the full 320 x 240 frame (0: the frame is area-downsampled
+    to 160 x 120 instead); with --init of a downsampling model, see :func:`init_from`"""
+    reg_neighbours: float = 0.0
+    """weight of the box regressions also learned at the 8 cells round each gate's centre
+    cell, relative to the centre's (0: the centre cell only, CenterNet)"""
+    checkpoint_every_s: float = 0.0
+    """also write the model to --save every this many wall-clock seconds (0: only at the end)"""
 
 
 def level_of(box: np.ndarray) -> int:
@@ -68,17 +77,22 @@ def level_of(box: np.ndarray) -> int:
 
 
 def encode(boxes: np.ndarray, ignore: np.ndarray, corners: np.ndarray, complete: np.ndarray,
-           visible: np.ndarray) -> list[dict]:
+           visible: np.ndarray, neighbours: float = 0.0) -> list[dict]:
     """Training targets of one frame, per level: ``heat`` (H, W) gaussian peaks,
     ``weight`` (H, W) 0 where a prediction is neither rewarded nor punished, ``reg`` (12, H, W),
-    ``reg_mask`` and ``corner_mask`` (H, W)."""
+    ``reg_mask`` and ``corner_mask`` (H, W) the regressions' weights.
+
+    ``neighbours`` > 0: the 8 cells round a centre also learn that gate's box (offset to its
+    centre, size, corners) with this weight, where no gate's centre and no nearer gate's
+    peak is (box NMS then merges what they report instead of keeping a stray box)."""
     levels = []
     for (rows, cols), s in zip(grid_shapes(), STRIDES_PX):
         levels.append({"heat": np.zeros((rows, cols), np.float32),
                        "weight": np.ones((rows, cols), np.float32),
                        "reg": np.zeros((N_OUT - 1, rows, cols), np.float32),
                        "reg_mask": np.zeros((rows, cols), np.float32),
-                       "corner_mask": np.zeros((rows, cols), np.float32), "stride": s})
+                       "corner_mask": np.zeros((rows, cols), np.float32), "stride": s,
+                       "owner": np.zeros((rows, cols), np.float32)})
     yy, xx = {}, {}
     for k in np.argsort(visible, kind="stable"):  # the most visible gate wins a shared cell
         b = boxes[k]
@@ -105,17 +119,25 @@ def encode(boxes: np.ndarray, ignore: np.ndarray, corners: np.ndarray, complete:
             np.maximum(L["heat"], g.astype(np.float32), out=L["heat"])
             L["heat"][i, j] = 1.0
             L["weight"][i, j] = 1.0
-            reg = L["reg"][:, i, j]  # regressions at the centre cell only (CenterNet)
-            reg[0], reg[1] = cx / s - j, cy / s - i
-            reg[2], reg[3] = math.log(w / s), math.log(h / s)
-            L["reg_mask"][i, j] = 1.0
             c = corners[k]
-            if complete[k] and not np.isnan(c).any():
-                reg[4::2] = (c[:, 0] - cx) / w
-                reg[5::2] = (c[:, 1] - cy) / h
-                L["corner_mask"][i, j] = 1.0
-            else:
-                L["corner_mask"][i, j] = 0.0
+            has_corners = bool(complete[k] and not np.isnan(c).any())
+            cells = [(i, j, 1.0, 2.0)]  # (row, col, weight, ownership): a centre owns its cell
+            if neighbours > 0:
+                cells += [(i + di, j + dj, neighbours, float(g[i + di, j + dj]))
+                          for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di or dj)
+                          and 0 <= i + di < rows and 0 <= j + dj < cols]
+            for ci, cj, wgt_c, own in cells:
+                if own < 2.0 and L["owner"][ci, cj] > own:
+                    continue  # another gate's centre, or a gate nearer this cell
+                L["owner"][ci, cj] = own
+                reg = L["reg"][:, ci, cj]
+                reg[0], reg[1] = cx / s - cj, cy / s - ci
+                reg[2], reg[3] = math.log(w / s), math.log(h / s)
+                L["reg_mask"][ci, cj] = wgt_c
+                if has_corners:
+                    reg[4::2] = (c[:, 0] - cx) / w
+                    reg[5::2] = (c[:, 1] - cy) / h
+                L["corner_mask"][ci, cj] = wgt_c if has_corners else 0.0
     return levels
 
 
@@ -128,7 +150,7 @@ def flip_labels(boxes, corners):
     return b, c[:, _FLIP_CORNERS]
 
 
-def make_batch(images_half, data, index, frames, rng):
+def make_batch(images_half, data, index, frames, rng, neighbours: float = 0.0):
     """Input tensor and stacked per-level targets for the frames ``frames``."""
     imgs, targets = [], []
     for n in frames:
@@ -140,7 +162,7 @@ def make_batch(images_half, data, index, frames, rng):
             b, c = flip_labels(b, c)
         imgs.append(img)
         targets.append(encode(b, data["ignore"][sel], c, data["complete"][sel],
-                              data["visible_px"][sel]))
+                              data["visible_px"][sel], neighbours))
     x = batch_tensor(np.stack(imgs))
     stacked = []
     for li in range(len(STRIDES_PX)):
@@ -182,8 +204,32 @@ def frame_index(data: dict, n_frames: int) -> list[np.ndarray]:
     return [order[bounds[i]:bounds[i + 1]] for i in range(n_frames)]
 
 
-def half_images(images: np.ndarray) -> np.ndarray:
+def half_images(images: np.ndarray, full_res: bool = False) -> np.ndarray:
+    """The network's input frames (area-downsampled unless ``full_res``)."""
+    if full_res:
+        return images
     return np.stack([to_input(im) for im in images])
+
+
+def init_from(model: GateNet, state: dict) -> None:
+    """Load a saved state into ``model``; a downsampling model's state into a full-resolution
+    one starts the new stride-2 conv as the 2 x 2 area average of B, G, R in its first three
+    channels (kernel taps 0.25 on the 2 x 2 the stride lands on, BN shift 2 so that the ReLU
+    passes them) with the old first conv reading those, the other channels free: the same
+    detector up to BatchNorm's per-channel scale, to go on training from."""
+    own = model.state_dict()
+    if model.full is not None and not any(k.startswith("full.") for k in state):
+        w = own["full.0.weight"]
+        w[:3] = 0.0
+        for k in range(3):
+            w[k, k, 1:3, 1:3] = 0.25
+        own["full.1.bias"][:3] = 2.0
+        old = state["stem.0.0.weight"]
+        new = torch.zeros_like(own["stem.0.0.weight"])
+        new[:, :old.shape[1]] = old
+        state = dict(state, **{"stem.0.0.weight": new})
+    own.update(state)
+    model.load_state_dict(own)
 
 
 def evaluate_model(model: GateNet, data: dict, max_frames: int = 0, batch: int = 64):
@@ -194,7 +240,8 @@ def evaluate_model(model: GateNet, data: dict, max_frames: int = 0, batch: int =
     model.eval()
     with torch.inference_mode():
         for s in range(0, n, batch):
-            x = batch_tensor(half_images(data["images"][s:min(s + batch, n)]))
+            x = batch_tensor(half_images(data["images"][s:min(s + batch, n)],
+                                         model.full_res > 0))
             for k, r in enumerate(decode(model(x))):
                 sel = index[s + k]
                 dets.append((r["boxes"], r["scores"]))
@@ -210,20 +257,21 @@ def train(args: Args, log=print) -> tuple[GateNet, dict]:
     n = len(data["images"]) if not args.max_frames else min(args.max_frames,
                                                             len(data["images"]))
     t0 = time.perf_counter()
-    images_half = half_images(data["images"][:n])
+    images_half = half_images(data["images"][:n], args.full_res > 0)
     del data["images"]
     index = frame_index(data, n)
     log(f"{n} training frames ready in {time.perf_counter() - t0:.0f} s")
-    model = GateNet()
+    model = GateNet(full_res=args.full_res)
     if args.init:
         ckpt = torch.load(args.init, map_location="cpu", weights_only=False)
-        model = GateNet(tuple(ckpt["widths"]), ckpt.get("dilation32", 1))
-        model.load_state_dict(ckpt["state_dict"])
+        model = GateNet(tuple(ckpt["widths"]), ckpt.get("dilation32", 1),
+                        args.full_res or ckpt.get("full_res", 0))
+        init_from(model, ckpt["state_dict"])
         log(f"starting from {args.init}")
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     clock = time.thread_time if args.cpu_clock else time.perf_counter
     t_start, w_start = clock(), time.perf_counter()
-    step, last_log = 0, w_start
+    step, last_log, last_save = 0, w_start, w_start
     while True:
         elapsed = clock() - t_start
         frac = step / args.steps if args.steps else elapsed / max(args.time_budget_s, 1e-9)
@@ -235,12 +283,19 @@ def train(args: Args, log=print) -> tuple[GateNet, dict]:
             g["lr"] = args.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
         model.train()
         x, targets = make_batch(images_half, data, index, rng.integers(n, size=args.batch_size),
-                                rng)
+                                rng, args.reg_neighbours)
         loss, parts = detection_loss(model(x), targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         step += 1
+        if args.save and args.checkpoint_every_s and \
+                time.perf_counter() - last_save > args.checkpoint_every_s:
+            last_save = time.perf_counter()
+            Path(args.save).parent.mkdir(parents=True, exist_ok=True)
+            save_model(args.save, model, {"args": asdict(args), "steps": step, "partial": True,
+                                          "train_s": round(clock() - t_start, 1)})
+            model.train()
         if time.perf_counter() - last_log > 30 or step == 1:
             last_log = time.perf_counter()
             log(f"step {step} {clock() - t_start:.0f} s ({last_log - w_start:.0f} s wall) "
