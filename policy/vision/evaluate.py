@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--eta", type=float, nargs="+", default=None)
-    ap.add_argument("--label", default="classical (HSV)")
+    ap.add_argument("--label", default=None,
+                    help="the table's detector name (default: from VIS_DETECTOR)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     from autopilot.params import ParamError, parse_assignments
@@ -126,7 +127,9 @@ def main(argv: list[str] | None = None) -> int:
     if a.eta is None:
         print("| detector | FPS | complete/non-complete | reached goal | missing | collision | "
               "lag (ms) |\n|---|---|---|---|---|---|---|")
-        print(table_detector(a.label, report[0]["summary"]))
+        label = a.label or ("CNN (GateNet)" if int(overrides.get("VIS_DETECTOR", 0)) == 1
+                            else "classical (HSV)")
+        print(table_detector(label, report[0]["summary"]))
     else:
         print("| | complete/non-complete | reached goal | avg gates missed | avg collisions |"
               "\n|---|---|---|---|---|")
