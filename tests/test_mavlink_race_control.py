@@ -28,7 +28,9 @@ COURSE = load_course("circle8")
 
 @pytest.fixture(scope="module")
 def race_vehicle():
-    with vehicle(sitl_args=("--course", "circle8")) as v:
+    # --speed 4: the skip must land within the 1.8 s of sim time from gate 1 to gate 2; as
+    # fast as the lockstep runs, that is a fraction of a second of wall clock for MAVSDK
+    with vehicle(sitl_args=("--course", "circle8", "--speed", "4")) as v:
         referee = _Referee(v.sim_port + 80)
         try:
             yield v, referee
