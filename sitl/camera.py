@@ -499,22 +499,31 @@ class DepthRenderer:
     the pixel rectangle its bounding box projects to; the ground plane over all rays. Output
     is clipped to ``max_range_m``; misses read ``max_range_m``; a camera inside a primitive
     reads 0 for it.
+
+    ``rows`` and ``cols`` (ascending pixel indices) restrict it to the pixels ``rows x cols``:
+    the same rays, kernels and clipping, so each value equals the full frame's at that pixel
+    (the DQN environment casts 2,000 rays instead of 36,864 this way).
     """
 
-    def __init__(self, world: World, model: CameraModel | None = None):
+    def __init__(self, world: World, model: CameraModel | None = None, rows=None, cols=None):
         self.world = world
         self.model = model or CameraModel.depth()
-        self._x, self._y = self.model.pixel_rays()
+        m = self.model
+        self.rows = np.arange(m.height_px) if rows is None else np.asarray(rows)
+        self.cols = np.arange(m.width_px) if cols is None else np.asarray(cols)
+        x, y = m.pixel_rays()
+        self._x, self._y = x[self.cols], y[self.rows]
         self._static = [primitive_record(p) for p in (*world.boxes, *world.cylinders,
                                                      *world.spheres)]
         self._static_corners = np.array([r[1] for r in self._static]).reshape(-1, 8, 3)
 
     def render(self, position_ned_m, quat_wxyz) -> np.ndarray:
-        """(H, W) float32 z-depth in metres from a vehicle pose."""
+        """(H, W) float32 z-depth in metres from a vehicle pose (``(len(rows), len(cols))``
+        for a pixel subset)."""
         m = self.model
         r_wc, origin = camera_pose(m, position_ned_m, quat_wxyz)
         xg, yg = self._x[None, :], self._y[:, None]
-        down = r_wc[2, 0] * xg + r_wc[2, 1] * yg + r_wc[2, 2]  # (H, W) world-down of each ray
+        down = r_wc[2, 0] * xg + r_wc[2, 1] * yg + r_wc[2, 2]  # world-down of each ray
         depth = ray_ground(float(origin[2]), down)
         drones = [primitive_record(s) for s in self.world.drones.spheres()]
         records = self._static + drones
@@ -523,12 +532,17 @@ class DepthRenderer:
             if drones:
                 corners = np.concatenate([corners, np.array([r[1] for r in drones])])
             rects = screen_rects(m, corners, r_wc, origin)
-            for (kind, _, params), (r0, r1, c0, c1) in zip(records, rects.tolist()):
-                if r0 >= r1 or c0 >= c1:
+            # pixel rectangles [r0, r1) x [c0, c1) -> index ranges of the rendered pixels
+            i0 = np.searchsorted(self.rows, rects[:, 0]).tolist()
+            i1 = np.searchsorted(self.rows, rects[:, 1]).tolist()
+            j0 = np.searchsorted(self.cols, rects[:, 2]).tolist()
+            j1 = np.searchsorted(self.cols, rects[:, 3]).tolist()
+            for (kind, _, params), a, b, c, d in zip(records, i0, i1, j0, j1):
+                if a >= b or c >= d:
                     continue
-                t = cast_primitive(kind, params, r_wc, origin, self._x[c0:c1][None, :],
-                                   self._y[r0:r1][:, None])
-                sub = depth[r0:r1, c0:c1]
+                t = cast_primitive(kind, params, r_wc, origin, self._x[c:d][None, :],
+                                   self._y[a:b][:, None])
+                sub = depth[a:b, c:d]
                 np.minimum(sub, t, out=sub)
         return np.minimum(depth, m.max_range_m).astype(np.float32)
 

@@ -14,8 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sitl.camera import (CameraModel, camera_pose, cast_primitive, primitive_record,
-                         ray_ground, screen_rects)
+from sitl.camera import CameraModel, DepthRenderer
 from sitl.world import World
 
 
@@ -32,44 +31,9 @@ def sample_depth(frame_m: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.
     return np.asarray(frame_m)[np.ix_(rows, cols)]
 
 
-class SampledDepthRenderer:
+class SampledDepthRenderer(DepthRenderer):
     """:class:`sitl.camera.DepthRenderer` restricted to the pixels ``rows x cols``: the same
     rays, kernels and clipping, so each value equals the full frame's at that pixel."""
 
     def __init__(self, world: World, model: CameraModel, rows: np.ndarray, cols: np.ndarray):
-        self.world, self.model = world, model
-        self.rows, self.cols = np.asarray(rows), np.asarray(cols)
-        x, y = model.pixel_rays()
-        self._x, self._y = x[self.cols], y[self.rows]
-        self._static = [primitive_record(p) for p in (*world.boxes, *world.cylinders,
-                                                     *world.spheres)]
-        self._static_corners = np.array([r[1] for r in self._static]).reshape(-1, 8, 3)
-
-    def render(self, position_ned_m, quat_wxyz) -> np.ndarray:
-        """(len(rows), len(cols)) float32 z-depth in metres from a vehicle pose."""
-        m = self.model
-        r_wc, origin = camera_pose(m, position_ned_m, quat_wxyz)
-        xg, yg = self._x[None, :], self._y[:, None]
-        down = r_wc[2, 0] * xg + r_wc[2, 1] * yg + r_wc[2, 2]
-        depth = ray_ground(float(origin[2]), down)
-        drones = [primitive_record(s) for s in self.world.drones.spheres()]
-        records = self._static + drones
-        if records:
-            corners = self._static_corners
-            if drones:
-                corners = np.concatenate([corners, np.array([r[1] for r in drones])])
-            rects = screen_rects(m, corners, r_wc, origin)
-            # pixel rectangles [r0, r1) x [c0, c1) -> index ranges of the sampled pixels
-            i0 = np.searchsorted(self.rows, rects[:, 0])
-            i1 = np.searchsorted(self.rows, rects[:, 1])
-            j0 = np.searchsorted(self.cols, rects[:, 2])
-            j1 = np.searchsorted(self.cols, rects[:, 3])
-            for k, (kind, _, params) in enumerate(records):
-                a, b, c, d = int(i0[k]), int(i1[k]), int(j0[k]), int(j1[k])
-                if a >= b or c >= d:
-                    continue
-                t = cast_primitive(kind, params, r_wc, origin, self._x[c:d][None, :],
-                                   self._y[a:b][:, None])
-                sub = depth[a:b, c:d]
-                np.minimum(sub, t, out=sub)
-        return np.minimum(depth, m.max_range_m).astype(np.float32)
+        super().__init__(world, model, rows, cols)
