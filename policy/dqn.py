@@ -93,6 +93,10 @@ class Args:
     """rewards are multiplied by this before they are learnt (Q-values in those units)"""
     eval_every: int = 0
     """environment steps between greedy evaluations (0: none); the best network is kept"""
+    reselect_top: int = 0
+    """after training, the ``reselect_top`` best networks of those evaluations are scored
+    again by ``train``'s ``reselect`` (a larger validation set) and the best of them is kept:
+    a short evaluation ranks networks with a few points of noise (0: keep the best one)"""
 
 
 # --------------------------------------------------------------------------- the maths
@@ -219,6 +223,7 @@ class TrainResult:
     args: dict = field(default_factory=dict)
     evaluations: list = field(default_factory=list)  # (global_step, score) of each evaluation
     best_step: int | None = None  # the evaluation whose network ``q_network`` is (None: last)
+    reselections: list = field(default_factory=list)  # (step, score, re-score) of the finalists
 
 
 def _td_loss(args: Args, q_network, target_network, batch) -> torch.Tensor:
@@ -237,12 +242,15 @@ def _td_loss(args: Args, q_network, target_network, batch) -> torch.Tensor:
 def train(env, make_network: Callable[[Any], nn.Module], args: Args,
           on_progress: Callable[[dict], None] | None = None,
           log_csv: str | Path | None = None,
-          evaluate: Callable[[nn.Module], float] | None = None) -> TrainResult:
+          evaluate: Callable[[nn.Module], float] | None = None,
+          reselect: Callable[[nn.Module], float] | None = None) -> TrainResult:
     """Train a Q-network on ``env``; see the module docstring for both interfaces.
 
     With ``evaluate`` (the greedy network -> a score, higher is better) and
     ``args.eval_every``, the network is scored every ``eval_every`` steps and at the end, and
     the best scoring one is returned (DQN's greedy policy can get worse between updates).
+    With ``reselect`` too and ``args.reselect_top`` > 0, the ``reselect_top`` best of them are
+    scored once more by ``reselect`` and the best of that second score is returned.
 
     ``on_progress(row)`` is called after each finished episode with ``global_step``,
     ``fraction`` (of the step or time budget), ``epsilon``, ``wall_s``, ``sps``, ``return``,
@@ -274,17 +282,33 @@ def train(env, make_network: Callable[[Any], nn.Module], args: Args,
     last_loss = float("nan")
     global_step, since_train, since_target, since_eval = 0, 0, 0, 0
     evaluations: list = []
-    best: tuple | None = None  # (score, step, state_dict)
+    keep = max(1, args.reselect_top if reselect is not None else 1)
+    finalists: list[tuple] = []  # (score, step, state_dict), best first; at most ``keep``
+    reselections: list = []
 
     def run_evaluation() -> None:
-        nonlocal best
         q_network.eval()
         score = float(evaluate(q_network))
         q_network.train()
         evaluations.append((global_step, score))
-        if best is None or score >= best[0]:
-            best = (score, global_step, {k: v.clone() for k, v in
-                                         q_network.state_dict().items()})
+        # a tie goes to the later network (it has learnt from more data)
+        if len(finalists) < keep or score >= finalists[-1][0]:
+            finalists.append((score, global_step, {k: v.clone() for k, v in
+                                                   q_network.state_dict().items()}))
+            finalists.sort(key=lambda f: (f[0], f[1]), reverse=True)
+            del finalists[keep:]
+
+    def pick() -> tuple:
+        if len(finalists) < 2 or reselect is None or args.reselect_top < 1:
+            return finalists[0]
+        scored = []
+        for f in finalists:
+            q_network.load_state_dict(f[2])
+            q_network.eval()
+            again = float(reselect(q_network))
+            reselections.append((f[1], f[0], again))
+            scored.append((again, f[1], f))
+        return max(scored, key=lambda t: (t[0], t[1]))[2]
     try:
         while global_step < args.total_steps:
             wall = time.perf_counter() - t0
@@ -347,14 +371,17 @@ def train(env, make_network: Callable[[Any], nn.Module], args: Args,
                 with torch.no_grad():
                     for tp, qp in zip(target_network.parameters(), q_network.parameters()):
                         tp.copy_(args.tau * qp + (1.0 - args.tau) * tp)
+        best = None
         if evaluate is not None and args.eval_every:
             run_evaluation()
+            best = pick()
             q_network.load_state_dict(best[2])
+            q_network.train()
     finally:
         if fh is not None:
             fh.close()
     return TrainResult(q_network, global_step, len(log), time.perf_counter() - t0, log,
-                       asdict(args), evaluations, best[1] if best else None)
+                       asdict(args), evaluations, best[1] if best else None, reselections)
 
 
 def plot_learning_curve(episode_log: list[dict], path: str | Path, title: str = "",

@@ -109,3 +109,38 @@ def test_training_is_seeded(tmp_path):
         _, res = train_scenario(0, args, num_envs=2, run_dir=tmp_path / str(k))
         logs.append([(e["global_step"], e["return"]) for e in res.episode_log])
     assert logs[0] == logs[1] and logs[0]
+
+
+def test_reselection_keeps_the_finalist_with_the_best_second_score():
+    """The periodic scores pick ``reselect_top`` finalists; the second, larger evaluation
+    decides among them, and the network returned is that finalist's, not the last one."""
+    from policy.neighborhood.agent import JointNet
+    from policy.neighborhood.env import NeighborhoodEnv, config_for_airframe
+    from policy.neighborhood.train import scenario_course
+    cfg = config_for_airframe("camquad")
+    env = NeighborhoodEnv(scenario_course(0), 2, cfg)
+    args = dqn.Args(seed=2, total_steps=200, learning_starts=20, train_frequency=2,
+                    buffer_size=200, batch_size=4, target_update_every=20, eval_every=40,
+                    reselect_top=2)
+    periodic = iter([5.0, 9.0, 1.0, 8.0, 2.0, 0.0])  # steps 40, 80, 120, 160, 200, end
+    snapshots = {}
+    steps = iter([40, 80, 120, 160, 200, 200])
+
+    def evaluate(net):
+        step = next(steps)
+        snapshots.setdefault(step, {k: v.clone() for k, v in net.state_dict().items()})
+        return next(periodic)
+
+    def reselect(net):  # step 80 scored 9 first, step 160 scored 8: the second run reverses it
+        for step in (80, 160):
+            if all(torch.equal(v, snapshots[step][k]) for k, v in net.state_dict().items()):
+                return {80: 3.0, 160: 7.0}[step]
+        raise AssertionError("reselect got a network that was not a finalist")
+
+    res = dqn.train(env, lambda e: JointNet(cfg.img_h, cfg.img_w), args,
+                    evaluate=evaluate, reselect=reselect)
+    assert sorted(res.reselections) == [(80, 9.0, 3.0), (160, 8.0, 7.0)]
+    assert res.best_step == 160
+    kept = res.q_network.state_dict()
+    assert all(torch.equal(v, snapshots[160][k]) for k, v in kept.items())
+    assert not all(torch.equal(v, snapshots[200][k]) for k, v in kept.items())

@@ -35,6 +35,8 @@ COURSE = "neighborhood"
 AIRFRAME = "camquad"
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights" / "dqn"  # apart from PPO .pt
 EVAL_SEED0 = 10_000_000  # evaluation episode k uses seed EVAL_SEED0 + k
+# seeds of the evaluations during training: apart from the final evaluation's and each other
+PERIODIC_SEED0, RESELECT_SEED0 = EVAL_SEED0 // 2, EVAL_SEED0 // 2 + 1_000_000
 MODEL_NAMES = {0: "1 Drone", 1: "2 Drones", 2: "3 Drones"}  # Table III: learner + random drones
 
 
@@ -55,11 +57,14 @@ def default_weights(scenario: int) -> Path:
 # --------------------------------------------------------------------------- training
 def train_scenario(scenario: int, args: dqn.Args, num_envs: int = 4, dueling: bool = False,
                    run_dir: Path | None = None, cfg: EnvConfig | None = None,
-                   on_progress=None, random_start_prob: float = 0.5, eval_episodes: int = 20
+                   on_progress=None, random_start_prob: float = 0.5, eval_episodes: int = 20,
+                   reselect_episodes: int = 100
                    ) -> tuple[Path, dqn.TrainResult]:
     """Train one scenario; returns the checkpoint path and the training result. Every
     ``args.eval_every`` steps the greedy network flies ``eval_episodes`` episodes from the
-    start (seeds apart from the final evaluation's); the best one is kept."""
+    start (seeds apart from the final evaluation's); the best one is kept, or with
+    ``args.reselect_top`` the best of that many finalists flown again for
+    ``reselect_episodes`` episodes on other seeds."""
     torch.set_num_threads(1)
     course = scenario_course(scenario)
     cfg = cfg or config_for_airframe(AIRFRAME, random_start_prob=random_start_prob)
@@ -71,21 +76,28 @@ def train_scenario(scenario: int, args: dqn.Args, num_envs: int = 4, dueling: bo
         {"scenario": scenario, "num_envs": num_envs, "dueling": dueling, **asdict(args),
          "env": asdict(cfg)}, indent=2) + "\n")
 
-    def score(net) -> float:  # greedy success rate, then mean return, from the start
-        r = evaluate_env(net, cfg, scenario, eval_episodes, num_envs, seed0=EVAL_SEED0 // 2)
-        sys.stderr.write(f"greedy evaluation: {r['successes']}/{r['episodes']} goal, "
+    def score(net, episodes: int = eval_episodes, seed0: int = PERIODIC_SEED0,
+              what: str = "greedy evaluation") -> float:
+        # greedy success rate, then mean return, from the start
+        r = evaluate_env(net, cfg, scenario, episodes, num_envs, seed0=seed0)
+        sys.stderr.write(f"{what}: {r['successes']}/{r['episodes']} goal, "
                          f"{r['crashes']} crashes, {r['fence_exits']} fence exits, "
                          f"{r['timeouts']} timeouts, mean reward {r['mean_reward']:.1f}\n")
         return r["success_rate"] * 1000.0 + r["mean_reward"]
 
+    def rescore(net) -> float:
+        return score(net, reselect_episodes, RESELECT_SEED0, "finalist")
+
     result = dqn.train(env, lambda e: JointNet(cfg.img_h, cfg.img_w, dueling=dueling), args,
                        on_progress=on_progress, log_csv=run_dir / "episodes.csv",
-                       evaluate=score if eval_episodes else None)
+                       evaluate=score if eval_episodes else None,
+                       reselect=rescore if eval_episodes and reselect_episodes else None)
     ckpt = run_dir / f"dqn_scenario{scenario}.pt"
     save_checkpoint(ckpt, result.q_network, cfg, scenario, result.args,
                     {"global_step": result.global_step, "episodes": result.episodes,
                      "wall_s": round(result.wall_s, 1), "num_envs": num_envs,
-                     "evaluations": result.evaluations, "kept_step": result.best_step})
+                     "evaluations": result.evaluations, "kept_step": result.best_step,
+                     "reselections": result.reselections})
     dqn.plot_learning_curve(result.episode_log, run_dir / "learning_curve.png",
                             f"double DQN, neighbourhood, {scenario} random drone(s)"
                             if args.algorithm == "double" else f"DQN, {scenario} drone(s)",
@@ -181,6 +193,8 @@ def train_main(argv: list[str]) -> int:
                     help="share of training episodes started at a random clear point")
     ap.add_argument("--eval-episodes", type=int, default=20,
                     help="episodes of each greedy evaluation during training (with --eval-every)")
+    ap.add_argument("--reselect-episodes", type=int, default=100,
+                    help="episodes each finalist flies again at the end (with --reselect-top)")
     ap.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/...)")
     ap.add_argument("--save", type=Path, default=None,
                     help="copy the checkpoint here (e.g. policy/weights/dqn/dqn_scenario0.pt)")
@@ -196,7 +210,8 @@ def train_main(argv: list[str]) -> int:
     args = dqn.Args(**{f.name: getattr(ns, f.name) for f in fields(dqn.Args)})
     ckpt, res = train_scenario(ns.scenario, args, ns.num_envs, ns.dueling, ns.run_dir,
                                on_progress=_progress, random_start_prob=ns.random_start_prob,
-                               eval_episodes=ns.eval_episodes)
+                               eval_episodes=ns.eval_episodes,
+                               reselect_episodes=ns.reselect_episodes)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     tail = res.episode_log[-100:]
@@ -209,6 +224,9 @@ def train_main(argv: list[str]) -> int:
         print("greedy evaluations (step: score = 1000 x success rate + mean return): "
               + ", ".join(f"{s}: {v:.0f}" for s, v in res.evaluations)
               + f"; kept the network of step {res.best_step}")
+    if res.reselections:
+        print(f"finalists flown again for {ns.reselect_episodes} episodes (step: score -> "
+              f"again): " + ", ".join(f"{s}: {a:.0f} -> {b:.0f}" for s, a, b in res.reselections))
     if ns.save is not None:
         ns.save.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(ckpt, ns.save)
