@@ -211,3 +211,40 @@ def test_a_policy_flying_at_the_fence_stops_inside_it(east_policy):
     assert fastest > 2.0  # it did fly at the fence at speed
     assert east_max - 1.6 < east < east_max - 0.3, east  # stopped about NAV_DQN_GF_M short
     assert abs(float(r.sim.state.velocity_ned_mps[1])) < 0.2
+
+
+def test_goal_is_finished_at_the_goal_not_at_the_radius_edge():
+    """Inside the goal's radius the policy stops deciding and the navigator holds at the
+    goal itself; the mission is reported finished (the sequence then lands) only once the
+    estimate is within GOAL_SETTLE_M of it, or after GOAL_SETTLE_S of holding."""
+    from autopilot.mission import race_mission_from_course
+    from autopilot.navigator.base import NavContext
+    from autopilot.navigator.dqn_racer import GOAL_SETTLE_M, GOAL_SETTLE_S
+    from autopilot.messages import EstimatorHealth, VehicleEstimate
+    health = EstimatorHealth(True, True, 0.0, 0.0, 0.0, 0.0, 0, 0, 0)
+
+    def estimate(t_us, pos):
+        z = np.zeros(3)
+        return VehicleEstimate(t_us, np.array(pos, float), z, np.array([1.0, 0, 0, 0]), z, z,
+                               z, np.full(3, 0.3), np.full(3, 0.1), health)
+    mission = race_mission_from_course(load_course("neighborhood"))
+    ctx = NavContext(mission, np.zeros(3), ParamStore(airframe_params("camquad")),
+                     fence=mission.fence)
+    nav = DqnRacer()
+    nav._net, nav._cfg = Scripted([4]), config_for_airframe("camquad")  # no weights file
+    goal = mission.race.goal_ned_m
+    edge = goal - np.array([1.9, 0.0, 0.0])  # inside the 2 m radius, at its edge
+    sp = nav.update(1_000_000, estimate(1_000_000, edge), ctx)
+    assert sp.trajectory.position_ned_m.tolist() == goal.tolist()  # flies on to the goal
+    assert not nav.progress().finished
+    near = goal - np.array([GOAL_SETTLE_M - 0.05, 0.0, 0.0])
+    nav.update(2_000_000, estimate(2_000_000, near), ctx)
+    assert nav.progress().finished
+    # a vehicle that cannot close in is released after GOAL_SETTLE_S
+    nav2 = DqnRacer()
+    nav2._net, nav2._cfg = Scripted([4]), config_for_airframe("camquad")
+    nav2.update(0, estimate(0, edge), ctx)
+    nav2.update(int((GOAL_SETTLE_S - 0.1) * 1e6), estimate(1, edge), ctx)
+    assert not nav2.progress().finished
+    nav2.update(int(GOAL_SETTLE_S * 1e6), estimate(2, edge), ctx)
+    assert nav2.progress().finished

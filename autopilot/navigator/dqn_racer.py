@@ -23,9 +23,11 @@ can still stop ``NAV_DQN_GF_M`` inside the fence at ``GF_PREDICT_DECEL_MPS2``
 (:func:`autopilot.commander.geofence.fence_velocity_limit`: the policy keeps its own
 setpoint, which it observes through the estimated velocity); and the commander's geofence
 failsafe stays underneath: a breach switches the vehicle to its ``GF_ACTION`` whatever the
-policy asks. Within the goal's radius the navigator reports the
-mission finished and flies on to the goal itself, where it holds; the race sequence then
-lands.
+policy asks. Within the goal's radius the policy's part is over: the navigator flies on to
+the goal itself and holds there, and reports the mission finished once its estimate is within
+``GOAL_SETTLE_M`` of the goal (or after ``GOAL_SETTLE_S`` of holding); the race sequence then
+lands. (Reporting at the radius let the sequence land the vehicle at the radius's edge: by the
+referee's truth it was then 2.0-2.3 m away, outside, in 1 of 100 SITL flights.)
 
 Which policy: ``NAV_DQN_SCEN`` selects ``dqn_scenario{N}.pt`` in ``policy/weights/dqn``
 (``DQN_WEIGHTS_DIR`` overrides the folder, ``DQN_WEIGHTS`` names the file itself).
@@ -57,6 +59,8 @@ NAV_DQN_GF_M = declare("NAV_DQN_GF_M", 1.0, unit="m", min=0.0, max=20.0,
                                    "vehicle can stop this far inside the fence (0: no cap; the "
                                    "commander's fence failsafe acts either way)")
 GF_PREDICT_DECEL_MPS2 = 1.5  # the braking the cap assumes (half MPC_ACC_HOR's 3 m/s^2)
+GOAL_SETTLE_M = 0.5  # finished: this near the goal by the estimate (0.3 m off the truth) ...
+GOAL_SETTLE_S = 5.0  # ... or after this long holding at it
 _CACHE: dict[str, object] = {}
 
 
@@ -91,6 +95,7 @@ class DqnRacer(Navigator):
               progress: NavProgress | None = None) -> None:
         self._progress = progress or NavProgress()  # a mission handed over is continued
         self._finished = self._progress.finished
+        self._arrived_us: int | None = None  # entered the goal's radius: the policy is done
         self._v_sp = np.zeros(2)
         self._next_us: int | None = None
         self._yaw: float | None = None
@@ -131,12 +136,15 @@ class DqnRacer(Navigator):
             else:  # a mission without one: the heading at take-over
                 w, x, y, z = (float(c) for c in est.quat_wxyz)
                 self._yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-        if not self._finished and float(np.linalg.norm(goal - p)) <= race.goal_radius_m:
-            self._finished = True
-        if self._finished:
+        d_goal = float(np.linalg.norm(goal - p))
+        if self._arrived_us is None and (self._finished or d_goal <= race.goal_radius_m):
+            self._arrived_us = now_us
+        if self._arrived_us is not None:
             if self._hold is None:  # the goal itself: its radius is where it is reached,
                 self._hold = goal.copy()  # and the estimate's 0.3 m offset must not leave
                 # the vehicle just outside it (4 of 100 SITL flights stopped at the edge)
+            if d_goal <= GOAL_SETTLE_M or now_us - self._arrived_us >= GOAL_SETTLE_S * 1e6:
+                self._finished = True
             return Setpoint(trajectory=TrajectorySetpoint(
                 position_ned_m=self._hold.copy(), velocity_ned_mps=np.zeros(3),
                 yaw_rad=self._yaw))
