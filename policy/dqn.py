@@ -299,7 +299,7 @@ def train(env, make_network: Callable[[Any], nn.Module], args: Args,
             del finalists[keep:]
 
     def pick() -> tuple:
-        if len(finalists) < 2 or reselect is None or args.reselect_top < 1:
+        if len(finalists) < 2:  # no re-selection asked (``keep`` 1), or one evaluation only
             return finalists[0]
         scored = []
         for f in finalists:
