@@ -1,10 +1,12 @@
 """The in-process runner: the simulator and the autopilot stepped in one process, no sockets.
 
 It exists for tests, evaluation and the genetic algorithm. The simulator's sensor messages
-are encoded to MAVLink bytes exactly as the SITL server sends them, and the autopilot's
-HIL_ACTUATOR_CONTROLS bytes are parsed exactly as the server parses them, so for the same
-seed this path and the socket path (``mavrace-sitl`` + ``mavrace-autopilot``) produce the same
-trajectory bit for bit. Only the transport differs.
+are the SITL server's (:meth:`sitl.link.HilEncoder.messages`), and they reach the autopilot's
+decoder, as the autopilot's HIL_ACTUATOR_CONTROLS reach the simulator, with exactly the
+values a peer reads off the wire (:func:`sitl.protocol.roundtrip`: float32 rounding and
+integer widths) but without framing them into bytes and parsing them back; ``wire=True``
+does that too. Either way, for the same seed this path and the socket path (``mavrace-sitl``
++ ``mavrace-autopilot``) produce the same trajectory bit for bit. Only the transport differs.
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ from autopilot.vehicle import Autopilot
 from missions.course import Course
 from sitl.airframe import Airframe
 from sitl.link import MAV_MODE_FLAG_SAFETY_ARMED, HilEncoder
-from sitl.protocol import HIL_ACTUATOR_CONTROLS, FrameParser
+from sitl.protocol import HIL_ACTUATOR_CONTROLS, FrameParser, roundtrip
 from sitl.sim import SimConfig, Simulation, StepOutput
 
 
@@ -32,11 +34,12 @@ class RunRecord:
 class InProcessRunner:
     def __init__(self, course: Course, airframe: Airframe, sim_config: SimConfig | None = None,
                  params: ParamStore | None = None, mission: Mission | None = None,
-                 log_dir=None, record_every: int = 25):
+                 log_dir=None, record_every: int = 25, wire: bool = False):
         self.sim = Simulation(course, airframe, sim_config or SimConfig())
         self.encoder = HilEncoder(course.origin)
         self.decoder = HilDecoder()
         self.server_parser = FrameParser([HIL_ACTUATOR_CONTROLS])
+        self.wire = wire  # frame every message into MAVLink bytes and parse it back
         if params is None:
             params = ParamStore(airframe_params(airframe.name))
         self.params = params
@@ -64,13 +67,22 @@ class InProcessRunner:
                     self.autopilot.camera_frames[kind] = self.sim.render(kind)
                     if kind not in self.autopilot.camera_models:
                         self.autopilot.camera_models[kind] = self.sim.camera_model(kind)
-        cycles = self.decoder.feed(self.encoder.encode(self.out))
+        if self.wire:
+            cycles = self.decoder.feed(self.encoder.encode(out))
+        else:
+            cycles = self.decoder.feed_messages(
+                [(spec, roundtrip(spec, v)) for spec, v in self.encoder.messages(out)])
         motors = [0.0, 0.0, 0.0, 0.0]
         cycle = None
         for cycle in cycles:
             act = self.autopilot.step(cycle)
-            wire = self.decoder.actuator_bytes(cycle.time_us, act.motors, act.armed)
-            for _spec, _s, _c, v in self.server_parser.feed(wire):
+            if self.wire:
+                wire = self.decoder.actuator_bytes(cycle.time_us, act.motors, act.armed)
+                got = [v for _spec, _s, _c, v in self.server_parser.feed(wire)]
+            else:
+                got = [roundtrip(HIL_ACTUATOR_CONTROLS, self.decoder.actuator_values(
+                    cycle.time_us, act.motors, act.armed))]
+            for v in got:
                 motors = list(v[2:6]) if v[18] & MAV_MODE_FLAG_SAFETY_ARMED else [0.0] * 4
         self.out = self.sim.advance(motors)
         for ev in self.out.events:

@@ -64,8 +64,14 @@ class HilDecoder:
         self._truth: TruthSample | None = None
 
     def feed(self, data: bytes) -> list[SensorCycle]:
+        """Bytes off the link in; the lockstep cycles they complete out."""
+        return self.feed_messages([(spec, v) for spec, _sys, _comp, v in self.parser.feed(data)])
+
+    def feed_messages(self, messages) -> list[SensorCycle]:
+        """The same for messages already decoded: ``(spec, wire-order values)`` pairs (what
+        :func:`sitl.protocol.roundtrip` gives the in-process runner)."""
         cycles = []
-        for spec, _sys, _comp, v in self.parser.feed(data):
+        for spec, v in messages:
             if spec is HIL_SENSOR:
                 cycles.append(self._cycle(v))
             elif spec is HIL_GPS:
@@ -110,9 +116,15 @@ class HilDecoder:
                                                    CAMERA_STREAMS_NAME))
 
     def actuator_bytes(self, time_us: int, motors, armed: bool) -> bytes:
+        return self.codec.encode(HIL_ACTUATOR_CONTROLS,
+                                 self.actuator_values(time_us, motors, armed))
+
+    @staticmethod
+    def actuator_values(time_us: int, motors, armed: bool) -> tuple:
+        """HIL_ACTUATOR_CONTROLS in wire order: time, flags, 16 controls, mode."""
         controls = [float(m) for m in motors] + [0.0] * (16 - len(motors))
         mode = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-        return self.codec.encode(HIL_ACTUATOR_CONTROLS, (time_us, 0, *controls, mode))
+        return (time_us, 0, *controls, mode)
 
 
 class TcpSimLink:

@@ -80,8 +80,8 @@ def in_process(sim_seconds: float) -> dict:
     wrap(ap2, "_outer_loop", "commander + navigator")
     wrap(ap2, "step", "autopilot total")
     wrap(r2.sim, "advance", "simulator")
-    wrap(r2.encoder, "encode", "MAVLink encode + decode")
-    wrap(r2.decoder, "feed", "MAVLink encode + decode")
+    wrap(r2.encoder, "messages", "MAVLink messages + decoding")
+    wrap(r2.decoder, "feed_messages", "MAVLink messages + decoding")
     seq2 = RaceSequencer(ap2)
     n2 = 0
     while r2.time_s < sim_seconds:

@@ -38,18 +38,23 @@ class HilEncoder:
         self._next_heartbeat_us = 0
 
     def encode(self, out: StepOutput) -> bytes:
-        c = self.codec
-        parts = []
+        """The output's messages as MAVLink 2 frames, in the order they are sent."""
+        enc = self.codec.encode
+        return b"".join([enc(spec, values) for spec, values in self.messages(out)])
+
+    def messages(self, out: StepOutput) -> list[tuple]:
+        """The output's messages as ``(spec, wire-order values)``, in sending order."""
+        msgs = []
         t = out.time_us
         if t >= self._next_heartbeat_us:
-            parts.append(c.encode(HEARTBEAT, (0, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_INVALID, 0,
-                                              MAV_STATE_ACTIVE, 3)))
+            msgs.append((HEARTBEAT, (0, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_INVALID, 0,
+                                     MAV_STATE_ACTIVE, 3)))
             self._next_heartbeat_us = t + 1_000_000
         s = out.sensors
         gps = s.get("gps")
         if gps:
             for g in gps:
-                parts.append(self._gps(g))
+                msgs.append((HIL_GPS, self._gps(g)))
         fields = 0
         mags = s.get("mag")
         if mags:
@@ -63,38 +68,37 @@ class HilEncoder:
         p, palt, temp = self._last_baro
         for imu in s.get("imu", ()):
             # The sample's float tuples: no float() per numpy element.
-            parts.append(c.encode(HIL_SENSOR, (
+            msgs.append((HIL_SENSOR, (
                 imu.time_us, *imu._accel_frd_mps2, *imu._gyro_frd_radps,
                 *self._last_mag, p, 0.0, palt, temp, fields | _ACCEL_GYRO, 0)))
             fields = 0
         if out.send_state:
-            parts.append(self.state_quaternion(out))
+            msgs.append((HIL_STATE_QUATERNION, self._state_values(out)))
         bats = s.get("battery")
         if bats:
             for bat in bats:
-                parts.append(self._battery(bat))
-        return b"".join(parts)
+                msgs.append((BATTERY_STATUS, self._battery(bat)))
+        return msgs
 
-    def _gps(self, g) -> bytes:
+    def _gps(self, g) -> tuple:
         lat, lon, alt = ned_to_geodetic(g.position_ned_m, self.origin.lat_deg,
                                         self.origin.lon_deg, self.origin.alt_m)
         vn, ve, vd = floats(g.velocity_ned_mps)
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0
-        return self.codec.encode(HIL_GPS, (
+        return (
             g.time_us, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
             int(g.eph_m * 100), int(g.epv_m * 100), int(min(math.hypot(vn, ve) * 100, 65534)),
             _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), int(cog) % 36000, g.fix_type,
-            g.satellites, 0, 0))
+            g.satellites, 0, 0)
 
-    def _battery(self, bat) -> bytes:
+    def _battery(self, bat) -> tuple:
         mv = int(max(0.0, min(bat.voltage_v, 65.0)) * 1000)
         cells = [min(mv // bat.cell_count, 65534)] * bat.cell_count + \
             [65535] * (10 - bat.cell_count)
-        return self.codec.encode(BATTERY_STATUS, (
-            int(bat.consumed_mah), -1, 2000, *cells, int(bat.current_a * 100), 0, 1, 3,
-            int(bat.remaining_frac * 100), 0, 0, *([0] * 4), 0, 0))
+        return (int(bat.consumed_mah), -1, 2000, *cells, int(bat.current_a * 100), 0, 1, 3,
+                int(bat.remaining_frac * 100), 0, 0, *([0] * 4), 0, 0)
 
-    def state_quaternion(self, out: StepOutput) -> bytes:
+    def _state_values(self, out: StepOutput) -> tuple:
         st = out.state
         lat, lon, alt = ned_to_geodetic(st._position_ned_m, self.origin.lat_deg,
                                         self.origin.lon_deg, self.origin.alt_m)
@@ -102,12 +106,12 @@ class HilEncoder:
         spd = math.sqrt(float(v @ v)) * 100  # numpy's dot (BLAS rounding), as always
         vn, ve, vd = st._velocity_ned_mps
         an, ae, ad = st._specific_force_frd_mps2
-        return self.codec.encode(HIL_STATE_QUATERNION, (
+        return (
             st.time_us, *st._quat_wxyz, *st._rates_frd_radps,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
             _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), int(min(spd, 65535)),
             int(min(spd, 65535)), _i16(an / 9.80665 * 1000), _i16(ae / 9.80665 * 1000),
-            _i16(ad / 9.80665 * 1000)))
+            _i16(ad / 9.80665 * 1000))
 
 
 def _i16(x: float) -> int:

@@ -93,6 +93,19 @@ def _f32_safe(v):
     return v
 
 
+def roundtrip(spec: MessageSpec, values: tuple) -> tuple:
+    """``values`` as a peer decodes them off the wire (float32 rounding, integer widths,
+    :func:`_f32_safe` clamping), without the framing around them: what the in-process runner
+    hands over instead of bytes. Frame, CRC and MAVLink 2's zero truncation add nothing to
+    the values (:meth:`FrameParser.feed` re-extends the payload before unpacking)."""
+    st = spec.struct
+    try:
+        packed = st.pack(*values)
+    except (OverflowError, struct.error):
+        packed = st.pack(*(_f32_safe(v) for v in values))
+    return st.unpack(packed)
+
+
 class FastCodec:
     """Packs MAVLink 2 frames for a fixed (sysid, compid) with a running sequence number."""
 

@@ -31,3 +31,23 @@ def test_socket_path_and_in_process_runner_fly_the_same_trajectory(tmp_path):
     assert socket_rows[:n] == inproc_rows[:n]
     # The flight got somewhere: armed, raced and through gates.
     assert any(",AUTO.MISSION," in row for row in inproc_rows)
+
+
+def test_in_process_runner_hands_over_what_the_wire_would_carry():
+    """Without framing (the default) and through MAVLink bytes: the same flight, bit for bit."""
+    from autopilot.racing import RaceSequencer
+    from autopilot.runner import InProcessRunner
+    runs = []
+    for wire in (False, True):
+        r = InProcessRunner(load_course("circle8"), load_airframe("racer5"),
+                            SimConfig(seed=5), wire=wire)
+        seq = RaceSequencer(r.autopilot)
+        while r.time_s < 8.0:
+            r.step()
+            seq.update(r.sim.time_us)
+        st = r.out.state
+        runs.append((st.position_ned_m.tolist(), st.velocity_ned_mps.tolist(),
+                     r.autopilot.estimator.estimate().position_ned_m.tolist(), r.record.truth))
+        r.close()
+    assert runs[0] == runs[1]
+    assert runs[0][0][2] < -1.0  # it took off
