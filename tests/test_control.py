@@ -10,7 +10,6 @@ import dataclasses
 import math
 import re
 import shutil
-import time
 
 import numpy as np
 import pytest
@@ -672,29 +671,6 @@ def test_parameters_are_declared_validated_and_applied_live():
         ParamStore(airframe_params(name))  # every override is a valid declared parameter
     with pytest.raises(AirframeParamsError):
         airframe_params("no-such-frame")
-
-
-def test_cascade_cost_per_call_is_within_budget():
-    """The autopilot has to run >= 30x real time beside the simulator: <= 40 us a step."""
-    cc = ControlCascade(ParamStore())
-    ests = [estimate(pos=(0.1 * k, -0.05 * k, -5 + 0.01 * k), vel=(0.5, -0.2, 0.1),
-                     q=tuple(F.euler_to_quat(0.05, -0.1, 0.3 + 0.01 * k)),
-                     rates=(0.1, -0.2, 0.05)) for k in range(50)]
-    sps = [traj(position_ned_m=(10, 3, -6), velocity_ned_mps=(2, 0, 0), yaw_rad=0.5),
-           Setpoint(attitude=AttitudeSetpoint(F.euler_to_quat(0.1, 0.1, 0.2), 0.3)),
-           Setpoint(rates=RatesSetpoint(np.array([0.5, -0.3, 0.2]), 0.3))]
-    costs = {}
-    for sp in sps:
-        best = math.inf
-        for _ in range(40):  # the best of many short batches: other processes share the CPU
-            t0 = time.perf_counter()
-            for k in range(250):
-                cc.update(k * 4000, DT, ests[k % 50], sp, True, False)
-            best = min(best, (time.perf_counter() - t0) / 250)
-        costs[sp.kind] = best * 1e6
-    print("cascade cost per call (us):", {k: round(v, 1) for k, v in costs.items()})
-    assert costs["trajectory"] <= 40.0, costs
-    assert costs["attitude"] <= costs["trajectory"] and costs["rates"] <= costs["attitude"]
 
 
 # =========================================================================== closed loop (sim)

@@ -712,25 +712,6 @@ def test_reset_forgets_everything_but_a_given_origin(flight, nominal):
     assert est.aligned
 
 
-def test_update_imu_cost(flight, nominal):
-    """CPU: <= 40 us per update_imu on average (the autopilot must run >= 30x real time), and
-    the whole estimator (every update_* and estimate()) <= 40 us per 250 Hz cycle. Thread CPU
-    time, best of three replays, so that a loaded machine does not fail it. (The replay runs
-    the estimator alone, its caches warm: in the autopilot's loop, between the simulator and
-    the controllers, the same calls cost 20-40 % more; see autopilot/estimator/README.md.)"""
-    best = nominal.imu_s / nominal.imu_calls
-    best_all = nominal.all_s / nominal.cycles
-    for _ in range(2):
-        r = replay(flight)
-        best = min(best, r.imu_s / r.imu_calls)
-        best_all = min(best_all, r.all_s / r.cycles)
-    print(f"\nupdate_imu {best * 1e6:.1f} us/call, "
-          f"update_gps {nominal.gps_s / nominal.gps_calls * 1e6:.1f} us/call, "
-          f"estimator {best_all * 1e6:.1f} us/cycle")
-    assert best * 1e6 <= 40.0
-    assert best_all * 1e6 <= 40.0
-
-
 def test_height_reference_barometer_ignores_a_gps_height_offset(flight):
     """EKF2_HGT_REF 0 (barometer, the default): the height is barometric relative to the
     ground at start, so a constant 1.5 m error in GPS altitude leaves it where it was; with

@@ -470,9 +470,9 @@ def test_offboard_setpoint_kinds_and_stream_loss(v, gcs):
     t_end = time.monotonic() + 1.0
     while time.monotonic() < t_end:
         g.send(hold_sp)
+        t_last = time.monotonic()  # the stream's age counts from its last setpoint
         g.poll(0.05)
     g.wait_mode(px4_mode(6, 0), 2.0)
-    t_last = time.monotonic()
     g.recv(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
            and m.custom_mode != px4_mode(6, 0), 5.0, "the offboard-loss failsafe")
     assert g.log[-1][2] - t_last >= 1.0 - 0.05  # COM_OF_LOSS_T of wall time, not sim time
