@@ -109,3 +109,72 @@ def test_mirrored_course_turns_the_other_way_and_multi_env_keeps_the_api():
     obs, r, term, trunc, info = env.step(np.zeros(5, int))
     assert obs.shape == (5, 1, 24, 32) and r.shape == term.shape == info["hit"].shape == (5,)
     assert info["final_obs"].shape == obs.shape
+
+
+def test_jittered_course_env_swaps_the_course_and_truncates_the_drones_in_flight():
+    from policy.track11.augment import (JITTER_POS_M, JITTER_YAW_DEG, JitteredCourseEnv,
+                                        jittered)
+    course = load_course("track11-train")
+    j = jittered(course, seed=7, height_m=0.5)
+    assert j == jittered(course, seed=7, height_m=0.5) and j != jittered(course, seed=8)
+    moved = 0.0
+    for g, h in zip(course.gates, j.gates, strict=True):
+        assert abs(h.north_m - g.north_m) <= JITTER_POS_M
+        assert abs(h.east_m - g.east_m) <= JITTER_POS_M
+        assert abs(h.yaw_deg - g.yaw_deg) <= JITTER_YAW_DEG
+        assert abs(h.down_m - g.down_m) <= 0.5
+        moved += abs(h.north_m - g.north_m)
+    assert moved > 1.0  # the gates did move
+    env = JitteredCourseEnv(course, EnvConfig(), 3, seed=4, every=5, start_steps=0,
+                            ramp_steps=30)
+    env.reset(seed=4)
+    first = env.env
+    for k in range(1, 11):
+        obs, r, term, trunc, info = env.step(np.zeros(3, int))  # straight on
+        if k % 5:
+            assert env.env is first and env.swaps == (k - 1) // 5
+            assert not (trunc & ~info["timed_out"]).any()
+        else:  # every drone still flying ends as a time limit, re-spawned on the new course
+            assert env.swaps == k // 5 and env.env is not first
+            assert (trunc | term).all()
+            assert info["final_obs"].shape == obs.shape == (3, 1, 24, 32)
+            first = env.env
+    assert env.scale() == 1.0
+    names = {env.env.course.name}
+    for _ in range(40):
+        env.step(np.zeros(3, int))
+        names.add(env.env.course.name)
+    assert len(names) >= 3 and all(n.startswith("track11-train") for n in names)
+    late = JitteredCourseEnv(course, EnvConfig(), 3, seed=4, every=5, start_steps=60,
+                             ramp_steps=30)
+    late.reset(seed=4)
+    for _ in range(20):  # 60 environment steps: the course alone, the curriculum not started
+        late.step(np.zeros(3, int))
+        assert late.env.course is course and late.scale() == 0.0
+    for _ in range(5):
+        late.step(np.zeros(3, int))
+    assert 0.0 < late.scale() < 1.0
+
+
+def test_spawn_yaw_turns_training_starts_only():
+    course = load_course("track11-train")
+    facing = Track11Env(course, EnvConfig(), 200, seed=3)
+    facing.reset(start_gates=np.arange(200) % 11)
+    cfg = EnvConfig(spawn_yaw_deg=90.0, spawn_yaw_start_steps=400, spawn_yaw_ramp_steps=0)
+    turned = Track11Env(course, cfg, 200, seed=3)
+    turned.reset(start_gates=np.arange(200) % 11)
+    assert np.array_equal(turned.yaw, facing.yaw)  # the curriculum has not started
+    turned.step(np.zeros(200, int))
+    turned.step(np.zeros(200, int))  # 400 environment steps
+    assert turned.spawn_yaw_now() == 90.0
+    turned.reset(start_gates=np.arange(200) % 11)
+    off = np.degrees((turned.yaw - facing.yaw + np.pi) % (2 * np.pi) - np.pi)
+    assert np.abs(off).max() <= 90.0 and np.abs(off).max() > 80.0
+    assert (np.abs(off) > 45.0).mean() > 0.3  # the next gate often starts out of view
+    test = Track11Env(course, EnvConfig(spawn_yaw_deg=90.0), 11, mode="test")
+    ref = Track11Env(course, EnvConfig(), 11, mode="test")
+    test.reset(start_gates=np.arange(11))
+    ref.reset(start_gates=np.arange(11))
+    assert np.array_equal(test.yaw, ref.yaw)  # the paper's test protocol is untouched
+    with pytest.raises(EnvError, match="spawn_yaw_deg"):
+        EnvConfig(spawn_yaw_deg=200.0)

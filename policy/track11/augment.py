@@ -4,8 +4,12 @@ track11-train is flown clockwise: every bend turns right, and every gate centre 
 up. track11-test has left-hand kinks and centres between 2.0 m and 3.0 m. With
 ``augment='mirror'`` half of the training drones fly a mirror image of the training course
 (east -> -east, yaw -> -yaw: the same gates in the same order, every bend turning left) whose
-gate heights are jittered by up to ``height_jitter_m`` (one draw per run, seeded). The test
-course is never used. :class:`MultiCourseEnv` steps one :class:`~policy.track11.env.Track11Env`
+gate heights are jittered by up to ``height_jitter_m`` (one draw per run, seeded). With
+``augment='jitter'`` (:class:`JitteredCourseEnv`) the drones fly a new variant of the course
+every ``JITTER_EVERY_STEPS`` decisions: every gate moved by up to ``JITTER_POS_M`` north and
+east, turned by up to ``JITTER_YAW_DEG`` and raised or lowered by up to ``height_jitter_m``
+(the course itself one time in ``JITTER_BASE_EVERY``; the jitter grows from nothing after
+``JITTER_START_STEPS``): the same loop with irregular spacing, bends and heights. The test course is never used. :class:`MultiCourseEnv` steps one :class:`~policy.track11.env.Track11Env`
 per course behind :mod:`policy.dqn`'s vectorized API.
 """
 from __future__ import annotations
@@ -17,7 +21,15 @@ import numpy as np
 from missions.course import Course, Fence
 from policy.track11.env import EnvConfig, Track11Env
 
-AUGMENTS = ("none", "mirror")
+AUGMENTS = ("none", "mirror", "jitter")
+JITTER_VARIANTS = 3  # fixed variants that model selection flies beside the course
+JITTER_POS_M, JITTER_YAW_DEG = 1.0, 15.0
+JITTER_EVERY_STEPS = 256  # one PPO rollout
+JITTER_BASE_EVERY = 4
+# Curriculum: the course alone for the first JITTER_START_STEPS environment steps (all drones
+# together), then the jitter grows linearly to its full size over JITTER_RAMP_STEPS; at full
+# size from the start both trial runs fell into the hover trap (0 gates at 80,000 steps).
+JITTER_START_STEPS, JITTER_RAMP_STEPS = 40_000, 60_000
 
 
 def mirrored(course: Course, height_jitter_m: float = 0.0, seed: int = 0) -> Course:
@@ -34,6 +46,25 @@ def mirrored(course: Course, height_jitter_m: float = 0.0, seed: int = 0) -> Cou
     start = replace(course.start, east_m=-course.start.east_m, yaw_deg=-course.start.yaw_deg)
     return replace(course, name=course.name + "-mirror", gates=gates, fence=fence,
                    start=start)
+
+
+def jittered(course: Course, seed: int, pos_m: float = JITTER_POS_M,
+             yaw_deg: float = JITTER_YAW_DEG, height_m: float = 0.5) -> Course:
+    """The course with every gate moved, turned and raised at random (uniform, seeded)."""
+    rng = np.random.default_rng(seed)
+    gates = tuple(replace(g, north_m=g.north_m + float(rng.uniform(-pos_m, pos_m)),
+                          east_m=g.east_m + float(rng.uniform(-pos_m, pos_m)),
+                          yaw_deg=g.yaw_deg + float(rng.uniform(-yaw_deg, yaw_deg)),
+                          down_m=g.down_m + float(rng.uniform(-height_m, height_m)))
+                  for g in course.gates)
+    return replace(course, name=f"{course.name}-jitter{seed}", gates=gates)
+
+
+def jitter_courses(course: Course, height_jitter_m: float, seed: int) -> list[Course]:
+    """The course and the ``JITTER_VARIANTS`` jittered variants a run of ``seed`` is
+    selected on (drawn apart from the ones it trains on)."""
+    return [course] + [jittered(course, 1000 * seed + k, height_m=height_jitter_m)
+                       for k in range(1, JITTER_VARIANTS + 1)]
 
 
 class MultiCourseEnv:
@@ -74,4 +105,61 @@ class MultiCourseEnv:
         info = {k: np.concatenate([p[4][k] for p in parts])
                 for k in ("crossed", "hit", "timed_out", "missed", "target", "final_obs")}
         info["episodes"] = [ep for p in parts for ep in p[4]["episodes"]]
+        return obs, reward, term, trunc, info
+
+
+class JitteredCourseEnv:
+    """``num_envs`` drones on one course that is swapped for a fresh jittered variant every
+    ``every`` decisions. At a swap every drone still flying is cut off as a time limit
+    (``truncated``, its last observation in ``info["final_obs"]``, so the learner bootstraps
+    it) and re-spawned on the new course."""
+
+    def __init__(self, course: Course, config: EnvConfig, num_envs: int, seed: int = 0,
+                 height_jitter_m: float = 0.5, every: int = JITTER_EVERY_STEPS,
+                 start_steps: int = JITTER_START_STEPS, ramp_steps: int = JITTER_RAMP_STEPS):
+        self.base, self.cfg, self.n, self.every = course, config, num_envs, every
+        self.start_steps, self.ramp_steps = start_steps, ramp_steps
+        self.height_jitter_m = height_jitter_m
+        self.rng = np.random.default_rng([seed, 2])
+        self.env = Track11Env(course, config, num_envs, seed=seed)
+        self._steps = 0
+        self.swaps = 0
+
+    @property
+    def num_envs(self) -> int:
+        return self.n
+
+    @property
+    def n_actions(self) -> int:
+        return self.env.n_actions
+
+    def observation_spec(self):
+        return self.env.observation_spec()
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        return self.env.reset(seed=seed)
+
+    def scale(self) -> float:
+        """The jitter's size now, 0 .. 1 of full (the curriculum)."""
+        done = self._steps * self.n - self.start_steps
+        if done < 0:
+            return 0.0
+        return min(1.0, done / self.ramp_steps) if self.ramp_steps > 0 else 1.0
+
+    def _next_course(self) -> Course:
+        k = self.scale()
+        if k == 0.0 or self.rng.integers(JITTER_BASE_EVERY) == 0:
+            return self.base
+        return jittered(self.base, int(self.rng.integers(2 ** 31)), pos_m=k * JITTER_POS_M,
+                        yaw_deg=k * JITTER_YAW_DEG, height_m=k * self.height_jitter_m)
+
+    def step(self, action: np.ndarray):
+        obs, reward, term, trunc, info = self.env.step(action)
+        self._steps += 1
+        if self._steps % self.every == 0:
+            self.swaps += 1
+            self.env = Track11Env(self._next_course(), self.cfg, self.n,
+                                  seed=int(self.rng.integers(2 ** 31)))
+            trunc = trunc | ~term
+            obs = self.env.reset()
         return obs, reward, term, trunc, info

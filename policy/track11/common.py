@@ -46,10 +46,14 @@ class TaskArgs:
     airframe: str = "camquad"
     """airframe (collision radius, camera mount)"""
     augment: str = "none"
-    """'none' (seed 004) or 'mirror': half the drones fly the mirrored course with jittered
-    gate heights (policy/track11/augment.py)"""
+    """'none' (seed 004), 'mirror' (half the drones fly the mirrored course with jittered
+    gate heights) or 'jitter' (a fresh variant of the course, every gate moved, turned and
+    raised at random, every rollout; policy/track11/augment.py)"""
     height_jitter_m: float = 0.5
-    """gate height jitter of the mirrored course, m"""
+    """gate height jitter of the mirrored or jittered courses, m"""
+    spawn_yaw_deg: float = 0.0
+    """training starts turned from the next gate by a uniform angle up to this, deg (ours;
+    0: facing it, as the paper)"""
     seed: int = 1
     """seed of torch, numpy and the environments (Table 1: 1)"""
     total_timesteps: int = 150_000
@@ -66,7 +70,7 @@ class TaskArgs:
 
 def env_config(a: TaskArgs) -> EnvConfig:
     return EnvConfig(airframe=a.airframe, reward=RewardSpec(method=a.reward),
-                     state=StateSpec(method=a.state))
+                     state=StateSpec(method=a.state), spawn_yaw_deg=a.spawn_yaw_deg)
 
 
 def training_courses(a: TaskArgs) -> list:
@@ -74,15 +78,21 @@ def training_courses(a: TaskArgs) -> list:
     course = load_course(a.course)
     if a.augment == "none":
         return [course]
-    from policy.track11.augment import mirrored
+    from policy.track11.augment import jitter_courses, mirrored
+    if a.augment == "jitter":
+        return jitter_courses(course, a.height_jitter_m, a.seed)
     if a.augment != "mirror":
-        raise EnvError(f"unknown augment {a.augment!r} (expected none or mirror)")
+        raise EnvError(f"unknown augment {a.augment!r} (expected none, mirror or jitter)")
     return [course, mirrored(course, a.height_jitter_m, a.seed)]
 
 
 def make_env(a: TaskArgs, num_envs: int):
     """The training environment (a :class:`MultiCourseEnv` when augmented)."""
     courses = training_courses(a)
+    if a.augment == "jitter":
+        from policy.track11.augment import JitteredCourseEnv
+        return JitteredCourseEnv(courses[0], env_config(a), num_envs, seed=a.seed,
+                                 height_jitter_m=a.height_jitter_m)
     if len(courses) == 1:
         return Track11Env(courses[0], env_config(a), num_envs, seed=a.seed)
     from policy.track11.augment import MultiCourseEnv

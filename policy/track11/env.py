@@ -24,7 +24,9 @@ training episode: the paper's Tables 3-7 do not) is a crossing of the target's p
 its opening within ``miss_margin_m`` of the frame, or back through it.
 
 Starts: the centre of a random gate, facing the centre of the next one, at rest (RIM, RCM;
-CRM after a hit or a time-out). In ``test`` mode nothing is re-spawned: a crossing moves the
+CRM after a hit or a time-out); with ``spawn_yaw_deg`` (ours, 0 by default) a training start
+is turned from that heading by a uniform angle of up to that many degrees, the bound growing
+from 0 after ``spawn_yaw_start_steps``. In ``test`` mode nothing is re-spawned: a crossing moves the
 target on (and restarts the decision count, as CRM), anything else freezes the drone.
 """
 from __future__ import annotations
@@ -89,6 +91,11 @@ class EnvConfig:
     tau_z_s: float = 1.0 / _DEFAULTS[MPC_Z_VEL_P_ACC].default
     tau_yaw_s: float = 1.0 / _DEFAULTS[MC_YAW_P].default
     miss_margin_m: float = 2.0
+    spawn_yaw_deg: float = 0.0  # training starts turned by up to this from the next gate
+    # ... from this many environment steps (all drones) on, growing to full size over the
+    # ramp; at full size from the start both trial runs stayed in the hover trap
+    spawn_yaw_start_steps: int = 40_000
+    spawn_yaw_ramp_steps: int = 60_000
     reward: RewardSpec = field(default_factory=RewardSpec)
     state: StateSpec = field(default_factory=StateSpec)
 
@@ -97,6 +104,8 @@ class EnvConfig:
             raise EnvError("decision_s must be > 0 and substeps >= 1")
         if min(self.tau_xy_s, self.tau_z_s, self.tau_yaw_s) <= 0:
             raise EnvError("time constants must be > 0")
+        if not 0.0 <= self.spawn_yaw_deg <= 180.0:
+            raise EnvError(f"spawn_yaw_deg must be in [0, 180], got {self.spawn_yaw_deg:g}")
         if self.action_set not in ACTION_SETS:
             raise EnvError(f"unknown action set {self.action_set!r} "
                            f"(expected {' or '.join(ACTION_SETS)})")
@@ -148,6 +157,7 @@ class Track11Env:
         self.alive = np.ones(num_envs, bool)
         self.ep_return = np.zeros(num_envs)
         self.ep_length = np.zeros(num_envs, dtype=int)
+        self.env_steps = 0  # decisions flown, all drones together
 
     # ----------------------------------------------------------------------- vector API
     @property
@@ -171,11 +181,26 @@ class Track11Env:
         self.vel[idx] = 0.0
         delta = c[nxt] - c[gates]
         self.yaw[idx] = np.arctan2(delta[:, 1], delta[:, 0])
+        turn = self.spawn_yaw_now()
+        if turn > 0.0:  # the next gate may start out of view
+            off = np.radians(self.rng.uniform(-turn, turn, len(self.yaw[idx])))
+            self.yaw[idx] = (self.yaw[idx] + off + math.pi) % (2 * math.pi) - math.pi
         self.yaw_rate[idx] = 0.0
         self.target[idx] = nxt
         self.decisions[idx] = 0
         self.d_prev[idx] = np.linalg.norm(self.pos[idx] - c[nxt], axis=1)
         self.alive[idx] = True
+
+    def spawn_yaw_now(self) -> float:
+        """The largest start turn now, deg (the curriculum; 0 in test mode)."""
+        cfg = self.cfg
+        if cfg.spawn_yaw_deg <= 0.0 or self.mode != "train":
+            return 0.0
+        done = self.env_steps - cfg.spawn_yaw_start_steps
+        if done < 0:
+            return 0.0
+        ramp = cfg.spawn_yaw_ramp_steps
+        return cfg.spawn_yaw_deg * (min(1.0, done / ramp) if ramp > 0 else 1.0)
 
     def reset(self, seed: int | None = None,
               start_gates: np.ndarray | None = None) -> np.ndarray:
@@ -268,6 +293,7 @@ class Track11Env:
             c0 = c1
 
         self.decisions += 1
+        self.env_steps += self.n
         d_now = np.linalg.norm(self.pos - geom.center[target], axis=1)
         clean_w = geom.half_w[target, 0] - r
         clean_h = geom.half_h[target, 0] - r
