@@ -342,8 +342,10 @@ def test_fuzz_100k_frames_while_hovering(tmp_path):
     assert during.sp_spread_m < 0.02  # nothing moved the hold point
     assert np.allclose(before.sp_last, during.sp_first, atol=0.02)
     assert during.track_rms_m <= before.track_rms_m + 0.03  # the control loop is undisturbed
-    assert abs(during.h_rms_m - before.h_rms_m) <= 0.1
-    assert abs(during.v_rms_m - before.v_rms_m) <= 0.1
+    # No worse than before (before still holds some settling: a better hover under fuzz is
+    # no failure; on 2026-12-22 it went 0.369 -> 0.262 m horizontally)
+    assert during.h_rms_m <= before.h_rms_m + 0.1
+    assert during.v_rms_m <= before.v_rms_m + 0.1
     assert during.max_m <= max(0.6, before.max_m + 0.1)
     # How close to real time the loop stayed is printed above, not asserted: it depends on
     # what else the machine runs (0.87-1.00x measured alone, 0.53x under a full load).
