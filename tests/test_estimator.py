@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -463,12 +462,6 @@ class Replay:
     quat: np.ndarray
     converged: np.ndarray
     rejected_gps: np.ndarray
-    imu_s: float  # total seconds in update_imu
-    imu_calls: int
-    gps_s: float
-    gps_calls: int
-    all_s: float = 0.0  # total seconds in all the estimator's calls (update_*, estimate)
-    cycles: int = 0  # IMU periods replayed
 
 
 def replay(rec: Recording, params: dict | None = None, set_origin: bool = True,
@@ -482,24 +475,15 @@ def replay(rec: Recording, params: dict | None = None, set_origin: bool = True,
     n = len(rec.steps)
     pos, vel, quat = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 4))
     conv, rej = np.zeros(n, bool), np.zeros(n, int)
-    imu_s = gps_s = other_s = 0.0
-    imu_calls = gps_calls = 0
-    clock = time.thread_time  # CPU time of this thread: other processes do not inflate it
     now_us = 0
     for k, s in enumerate(rec.steps):
         for g in s.get("gps", ()):
             off = gps_offset(g.time_us) if gps_offset else None
             m = gps_message(g, rec.origin, off, gps_stamp(g, now_us) if gps_stamp else None)
-            t0 = clock()
             est.update_gps(m)
-            gps_s += clock() - t0
-            gps_calls += 1
         for i in s.get("imu", ()):
             m = imu_message(i)
-            t0 = clock()
             est.update_imu(m)
-            imu_s += clock() - t0
-            imu_calls += 1
             now_us = i.time_us
         mags = [mag_message(g) for g in s.get("mag", ())]
         baros = [baro_message(b) for b in s.get("baro", ())]
@@ -507,17 +491,14 @@ def replay(rec: Recording, params: dict | None = None, set_origin: bool = True,
             baros = [BaroMeasurement(m.time_us, m.pressure_hpa,
                                      m.altitude_amsl_m + baro_offset(m.time_us),
                                      m.temperature_degc) for m in baros]
-        t0 = clock()
         for m in mags:
             est.update_mag(m)
         for m in baros:
             est.update_baro(m)
         e = est.estimate()
-        other_s += clock() - t0
         pos[k], vel[k], quat[k] = e.position_ned_m, e.velocity_ned_mps, e.quat_wxyz
         conv[k], rej[k] = e.health.converged, e.health.rejected_gps
-    return Replay(est, pos, vel, quat, conv, rej, imu_s, imu_calls, gps_s, gps_calls,
-                  imu_s + gps_s + other_s, n)
+    return Replay(est, pos, vel, quat, conv, rej)
 
 
 def attitude_error_deg(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
