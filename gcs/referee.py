@@ -58,7 +58,8 @@ def verdict_from_result(res: dict) -> Verdict:
         race_time_s=res.get("race_time_s"), max_speed_mps=res.get("max_speed_mps"),
         mean_speed_mps=res.get("mean_speed_mps"), fence_exits=int(res.get("fence_exits", 0)),
         sim_time_s=res.get("sim_time_s"), source="result",
-        extra={k: res[k] for k in ("distance_flown_m", "airborne_time_s", "link") if k in res})
+        extra={k: res[k] for k in ("distance_flown_m", "airborne_time_s", "race_distance_m",
+                                   "race_mean_speed_mps", "link") if k in res})
 
 
 def _lap_gate(x) -> tuple[int, int]:

@@ -27,6 +27,15 @@ def _speed_stats(out: RaceOutcome) -> tuple[float | None, float | None, str]:
     return mean, max(s.speed_mps for s in air), "telemetry (estimate)"
 
 
+def _average_speed(data: dict) -> str:
+    """Over the race (lift-off to finish) when the referee gave it, and over the airborne
+    time, which includes the flight after the finish."""
+    race, air = data.get("race_mean_speed_mps"), data.get("mean_speed_mps")
+    if race is None:
+        return "-" if air is None else f"{air:.2f} m/s airborne"
+    return f"{race:.2f} m/s over the race" + ("" if air is None else f", {air:.2f} airborne")
+
+
 def report_dict(out: RaceOutcome, plot: Path | None = None) -> dict:
     v = out.verdict
     mean, peak, speed_src = _speed_stats(out)
@@ -45,6 +54,7 @@ def report_dict(out: RaceOutcome, plot: Path | None = None) -> dict:
         "lap_times_s": list(v.lap_times_s),
         "race_time_s": v.race_time_s,
         "mean_speed_mps": mean,
+        "race_mean_speed_mps": v.extra.get("race_mean_speed_mps"),
         "max_speed_mps": peak,
         "speed_source": speed_src,
         "fence_exits": v.fence_exits,
@@ -105,7 +115,7 @@ def result_table(data: dict) -> str:
         ("collisions", f"{data['collisions']}" + (f": {hits}" if hits else "")),
         ("lap times", ", ".join(f"{t:.2f} s" for t in laps) if laps else "-"),
         ("race time", f(data["race_time_s"], " s")),
-        ("average speed", f(data["mean_speed_mps"], " m/s")),
+        ("average speed", _average_speed(data)),
         ("max speed", f(data["max_speed_mps"], " m/s")),
     ]
     if data.get("fence_exits"):

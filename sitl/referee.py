@@ -58,7 +58,9 @@ Goal. ``goal_reached`` once, the first time after the start that
 ``|p - goal| <= goal.radius_m``.
 
 Statistics (airborne updates only): ``distance_flown_m`` = sum of the step lengths,
-``max_speed_mps``, ``mean_speed_mps`` = time average of ``|v|``.
+``max_speed_mps``, ``mean_speed_mps`` = time average of ``|v|``; for a finished race also
+``race_distance_m`` (flown from lift-off to the finish) and ``race_mean_speed_mps`` = that over
+``race_time_s`` (the airborne figures include the flight after the finish).
 
 Cost. ``update`` runs at the physics rate, so it is mostly scalar Python. Gates, static
 primitives and the fence are examined only when the vehicle may have come near them: each
@@ -145,6 +147,8 @@ class RaceResult:
     distance_flown_m: float
     airborne_time_s: float
     goal_reached: bool
+    race_distance_m: float | None = None
+    race_mean_speed_mps: float | None = None
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
@@ -158,6 +162,8 @@ class RaceResult:
             "race_time_s": self.race_time_s, "max_speed_mps": self.max_speed_mps,
             "mean_speed_mps": self.mean_speed_mps, "distance_flown_m": self.distance_flown_m,
             "airborne_time_s": self.airborne_time_s, "goal_reached": self.goal_reached,
+            "race_distance_m": self.race_distance_m,
+            "race_mean_speed_mps": self.race_mean_speed_mps,
         }
 
 
@@ -346,6 +352,7 @@ class _State:
     laps_done_us: float | None = None
     goal_us: float | None = None
     finish_us: float | None = None
+    finish_distance_m: float | None = None
     last_hit_us: dict[str, int] = field(default_factory=dict)
     collisions: list[RefereeEvent] = field(default_factory=list)
     fence_inside: bool = True
@@ -565,6 +572,7 @@ class Referee:
         goal_done = self._goal is None or st.goal_us is not None
         if laps_done and goal_done:
             st.finish_us = t_us
+            st.finish_distance_m = st.distance_m
             ev.append(RefereeEvent(FINISHED, t_us * 1e-6,
                                    race_time_s=(t_us - st.start_us) * 1e-6))
 
@@ -669,4 +677,7 @@ class Referee:
             distance_flown_m=st.distance_m,
             airborne_time_s=st.airborne_us * 1e-6,
             goal_reached=st.goal_us is not None,
+            race_distance_m=st.finish_distance_m if finished else None,
+            race_mean_speed_mps=(st.finish_distance_m / ((st.finish_us - st.start_us) * 1e-6)
+                                 if finished and st.finish_us > st.start_us else None),
         )

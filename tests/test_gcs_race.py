@@ -49,6 +49,9 @@ def test_race_flies_and_reports(circle8_race):
     assert data["verdict_source"] == "referee result"
     assert data["trajectory_source"] == "SITL ground truth"
     assert 2.0 < data["mean_speed_mps"] < data["max_speed_mps"] < 15.0
+    # over the race alone: the course's length at least, in the race time
+    assert data["mean_speed_mps"] < data["race_mean_speed_mps"] < data["max_speed_mps"]
+    assert "m/s over the race" in out
     assert plot.read_bytes()[:8] == PNG and plot.stat().st_size > 20_000
 
 

@@ -418,10 +418,11 @@ def test_result_json_fields():
         "course", "completed", "finished", "gates_passed", "gates_total",
         "gates_missed", "missed_gates", "collisions", "collision_list", "fence_exits",
         "lap_times_s", "race_time_s", "max_speed_mps", "mean_speed_mps", "distance_flown_m",
-        "airborne_time_s", "goal_reached"}
+        "airborne_time_s", "goal_reached", "race_distance_m", "race_mean_speed_mps"}
     assert d["course"] == "test" and d["completed"] is False
     assert (d["gates_passed"], d["gates_total"], d["gates_missed"]) == (1, 2, 0)
     assert d["race_time_s"] is None and d["lap_times_s"] == []
+    assert d["race_distance_m"] is None and d["race_mean_speed_mps"] is None  # not finished
     assert d["distance_flown_m"] == pytest.approx(30.0)
     assert json.loads(json.dumps(d)) == d
     for e in events:
@@ -478,3 +479,16 @@ def test_fast_climb_away_from_the_ground_is_a_take_off_not_a_collision():
     assert kinds(events, RACE_START) and kinds(events, COLLISION) == []
     assert not ground_impact((0, 0, -0.05), (0, 0, -3.0), 0.15)  # climbing at 3 m/s
     assert ground_impact((0, 0, -0.05), (0, 0, 3.0), 0.15)  # sinking at 3 m/s
+
+
+def test_race_speed_counts_from_lift_off_to_the_finish_only():
+    """Flown after the finish (braking, hovering) lowers the airborne mean, not the race's."""
+    course = make_course([(10, 0, -2, 0)])
+    ref, _ = make_referee(course)
+    _, t_us = fly(ref, [(0, 0, -2), (20, 0, -2)], 10.0)  # finishes at 10 m, 1 s in
+    fly(ref, [(20, 0, -2), (20.5, 0, -2)], 0.25, t0_us=t_us + DT_US)  # then creeps 2 s
+    res = ref.result()
+    assert res.race_time_s == pytest.approx(1.0, abs=1e-6)
+    assert res.race_distance_m == pytest.approx(10.0, abs=0.05)
+    assert res.race_mean_speed_mps == pytest.approx(10.0, rel=0.01)
+    assert res.mean_speed_mps == pytest.approx(20.5 / 4.0, rel=0.01)  # 4 s airborne
