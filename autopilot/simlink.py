@@ -3,7 +3,8 @@
 :class:`HilDecoder` is pure: bytes from the simulator in, measurements out
 (:mod:`autopilot.messages`), and HIL_ACTUATOR_CONTROLS bytes back. :class:`TcpSimLink` carries
 it over TCP to a SITL (or to PX4-compatible tooling); the in-process runner feeds the same
-decoder with the same bytes, so both paths see identical, identically quantized inputs.
+decoder the same messages already unpacked (:meth:`HilDecoder.feed_messages`, values through
+:func:`sitl.protocol.roundtrip`), so both paths see identical, identically quantized inputs.
 
 HIL_STATE_QUATERNION is decoded into :class:`TruthSample` for the flight log only; it never
 feeds the estimator or the controllers.
