@@ -98,12 +98,15 @@ def roundtrip(spec: MessageSpec, values: tuple) -> tuple:
     :func:`_f32_safe` clamping), without the framing around them: what the in-process runner
     hands over instead of bytes. Frame, CRC and MAVLink 2's zero truncation add nothing to
     the values (:meth:`FrameParser.feed` re-extends the payload before unpacking)."""
-    st = spec.struct
+    return spec.struct.unpack(_pack(spec, values))
+
+
+def _pack(spec: MessageSpec, values: tuple) -> bytes:
+    """The payload, floats that overflow float32 clamped rather than raising."""
     try:
-        packed = st.pack(*values)
+        return spec.struct.pack(*values)
     except (OverflowError, struct.error):
-        packed = st.pack(*(_f32_safe(v) for v in values))
-    return st.unpack(packed)
+        return spec.struct.pack(*(_f32_safe(v) for v in values))
 
 
 class FastCodec:
@@ -113,11 +116,8 @@ class FastCodec:
         self.sysid, self.compid, self.seq = sysid, compid, 0
 
     def encode(self, spec: MessageSpec, values: tuple) -> bytes:
-        try:
-            packed = spec.struct.pack(*values)
-        except (OverflowError, struct.error):
-            packed = spec.struct.pack(*(_f32_safe(v) for v in values))
-        payload = packed.rstrip(b"\x00") or b"\x00"  # MAVLink 2 truncates trailing zeros
+        # MAVLink 2 truncates trailing zeros
+        payload = _pack(spec, values).rstrip(b"\x00") or b"\x00"
         frame = _HDR_V2.pack(STX_V2, len(payload), 0, 0, self.seq, self.sysid, self.compid,
                              spec.msg_id & 0xFFFF, spec.msg_id >> 16) + payload
         self.seq = (self.seq + 1) & 0xFF
