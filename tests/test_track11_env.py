@@ -136,6 +136,7 @@ def test_jittered_course_env_swaps_the_course_and_truncates_the_drones_in_flight
             assert not (trunc & ~info["timed_out"]).any()
         else:  # every drone still flying ends as a time limit, re-spawned on the new course
             assert env.swaps == k // 5 and env.env is not first
+            assert env.env.env_steps == 3 * k  # the count goes on across swaps
             assert (trunc | term).all()
             assert info["final_obs"].shape == obs.shape == (3, 1, 24, 32)
             first = env.env

@@ -8,9 +8,10 @@ gate heights are jittered by up to ``height_jitter_m`` (one draw per run, seeded
 ``augment='jitter'`` (:class:`JitteredCourseEnv`) the drones fly a new variant of the course
 every ``JITTER_EVERY_STEPS`` decisions: every gate moved by up to ``JITTER_POS_M`` north and
 east, turned by up to ``JITTER_YAW_DEG`` and raised or lowered by up to ``height_jitter_m``
-(the course itself one time in ``JITTER_BASE_EVERY``; the jitter grows from nothing after
-``JITTER_START_STEPS``): the same loop with irregular spacing, bends and heights. The test course is never used. :class:`MultiCourseEnv` steps one :class:`~policy.track11.env.Track11Env`
-per course behind :mod:`policy.dqn`'s vectorized API.
+(the course itself one time in ``JITTER_BASE_EVERY``; the jitter grows from nothing as
+:func:`policy.track11.env.curriculum`): the same loop with irregular spacing, bends and
+heights. The test course is never used. :class:`MultiCourseEnv` steps one
+:class:`~policy.track11.env.Track11Env` per course behind :mod:`policy.dqn`'s vectorized API.
 """
 from __future__ import annotations
 
@@ -19,17 +20,14 @@ from dataclasses import replace
 import numpy as np
 
 from missions.course import Course, Fence
-from policy.track11.env import EnvConfig, Track11Env
+from policy.track11.env import (CURRICULUM_RAMP_STEPS, CURRICULUM_START_STEPS, EnvConfig,
+                                Track11Env, curriculum)
 
 AUGMENTS = ("none", "mirror", "jitter")
 JITTER_VARIANTS = 3  # fixed variants that model selection flies beside the course
 JITTER_POS_M, JITTER_YAW_DEG = 1.0, 15.0
 JITTER_EVERY_STEPS = 256  # one PPO rollout
 JITTER_BASE_EVERY = 4
-# Curriculum: the course alone for the first JITTER_START_STEPS environment steps (all drones
-# together), then the jitter grows linearly to its full size over JITTER_RAMP_STEPS; at full
-# size from the start both trial runs fell into the hover trap (0 gates at 80,000 steps).
-JITTER_START_STEPS, JITTER_RAMP_STEPS = 40_000, 60_000
 
 
 def mirrored(course: Course, height_jitter_m: float = 0.0, seed: int = 0) -> Course:
@@ -116,7 +114,8 @@ class JitteredCourseEnv:
 
     def __init__(self, course: Course, config: EnvConfig, num_envs: int, seed: int = 0,
                  height_jitter_m: float = 0.5, every: int = JITTER_EVERY_STEPS,
-                 start_steps: int = JITTER_START_STEPS, ramp_steps: int = JITTER_RAMP_STEPS):
+                 start_steps: int = CURRICULUM_START_STEPS,
+                 ramp_steps: int = CURRICULUM_RAMP_STEPS):
         self.base, self.cfg, self.n, self.every = course, config, num_envs, every
         self.start_steps, self.ramp_steps = start_steps, ramp_steps
         self.height_jitter_m = height_jitter_m
@@ -141,10 +140,7 @@ class JitteredCourseEnv:
 
     def scale(self) -> float:
         """The jitter's size now, 0 .. 1 of full (the curriculum)."""
-        done = self._steps * self.n - self.start_steps
-        if done < 0:
-            return 0.0
-        return min(1.0, done / self.ramp_steps) if self.ramp_steps > 0 else 1.0
+        return curriculum(self.env.env_steps, self.start_steps, self.ramp_steps)
 
     def _next_course(self) -> Course:
         k = self.scale()
@@ -158,8 +154,10 @@ class JitteredCourseEnv:
         self._steps += 1
         if self._steps % self.every == 0:
             self.swaps += 1
+            steps = self.env.env_steps  # the start-turn curriculum goes on where it was
             self.env = Track11Env(self._next_course(), self.cfg, self.n,
                                   seed=int(self.rng.integers(2 ** 31)))
+            self.env.env_steps = steps
             trunc = trunc | ~term
             obs = self.env.reset()
         return obs, reward, term, trunc, info

@@ -26,7 +26,7 @@ its opening within ``miss_margin_m`` of the frame, or back through it.
 Starts: the centre of a random gate, facing the centre of the next one, at rest (RIM, RCM;
 CRM after a hit or a time-out); with ``spawn_yaw_deg`` (ours, 0 by default) a training start
 is turned from that heading by a uniform angle of up to that many degrees, the bound growing
-from 0 after ``spawn_yaw_start_steps``. In ``test`` mode nothing is re-spawned: a crossing moves the
+as :func:`curriculum`. In ``test`` mode nothing is re-spawned: a crossing moves the
 target on (and restarts the decision count, as CRM), anything else freezes the drone.
 """
 from __future__ import annotations
@@ -71,6 +71,22 @@ _DEFAULTS = declarations()
 MAX_GROUND_VERTICAL_MPS, MAX_GROUND_HORIZONTAL_MPS = 1.0, 2.0  # sitl.referee.ground_impact
 
 
+# Curricula of the training options (spawn_yaw_deg here, the jittered courses of
+# policy/track11/augment.py): nothing for the first CURRICULUM_START_STEPS environment steps
+# (all drones together), then growing linearly to full size over CURRICULUM_RAMP_STEPS. At
+# full size from the start every trial run of either option stayed in the hover trap.
+CURRICULUM_START_STEPS, CURRICULUM_RAMP_STEPS = 40_000, 60_000
+
+
+def curriculum(env_steps: int, start_steps: int = CURRICULUM_START_STEPS,
+               ramp_steps: int = CURRICULUM_RAMP_STEPS) -> float:
+    """The fraction 0 .. 1 of an option's full size after ``env_steps`` environment steps."""
+    done = env_steps - start_steps
+    if done < 0:
+        return 0.0
+    return min(1.0, done / ramp_steps) if ramp_steps > 0 else 1.0
+
+
 class EnvError(ValueError):
     """An invalid environment setting."""
 
@@ -92,10 +108,8 @@ class EnvConfig:
     tau_yaw_s: float = 1.0 / _DEFAULTS[MC_YAW_P].default
     miss_margin_m: float = 2.0
     spawn_yaw_deg: float = 0.0  # training starts turned by up to this from the next gate
-    # ... from this many environment steps (all drones) on, growing to full size over the
-    # ramp; at full size from the start both trial runs stayed in the hover trap
-    spawn_yaw_start_steps: int = 40_000
-    spawn_yaw_ramp_steps: int = 60_000
+    spawn_yaw_start_steps: int = CURRICULUM_START_STEPS  # ... growing as curriculum()
+    spawn_yaw_ramp_steps: int = CURRICULUM_RAMP_STEPS
     reward: RewardSpec = field(default_factory=RewardSpec)
     state: StateSpec = field(default_factory=StateSpec)
 
@@ -196,11 +210,8 @@ class Track11Env:
         cfg = self.cfg
         if cfg.spawn_yaw_deg <= 0.0 or self.mode != "train":
             return 0.0
-        done = self.env_steps - cfg.spawn_yaw_start_steps
-        if done < 0:
-            return 0.0
-        ramp = cfg.spawn_yaw_ramp_steps
-        return cfg.spawn_yaw_deg * (min(1.0, done / ramp) if ramp > 0 else 1.0)
+        return cfg.spawn_yaw_deg * curriculum(self.env_steps, cfg.spawn_yaw_start_steps,
+                                              cfg.spawn_yaw_ramp_steps)
 
     def reset(self, seed: int | None = None,
               start_gates: np.ndarray | None = None) -> np.ndarray:
