@@ -10,6 +10,7 @@ from policy.neighborhood.env import (CRASH, FENCE, GOAL, INNOCENT, REWARDS, Neig
                                      apply_actions, build_scalars, config_for_airframe,
                                      depth_observation, encode_depth, fence_distances, fence_limits,
                                      tilt_quaternion)
+from policy.neighborhood.depth import min_rows
 
 
 @pytest.fixture(scope="module")
@@ -126,10 +127,11 @@ def test_velocity_follows_a_first_order_lag(cfg):
     assert cfg.tau_s == pytest.approx(1.0 / 3.0)
 
 
-@pytest.mark.parametrize("pooling", ["sample", "min"])
+@pytest.mark.parametrize("pooling", ["sample", "rowmin", "min"])
 def test_env_depth_matches_the_sitl_depth_camera(cfg, pooling):
     """The environment's 20x100 image equals the SITL camera's depth frame reduced the same
-    way (one pixel per block, or the block minimum), for the same pose: the simulator's own
+    way (one pixel per block, the nearest of three rows per block, or the block minimum), for
+    the same pose: the simulator's own
     frame at its start, and a tilted pose among drones."""
     from dataclasses import replace
 
@@ -145,8 +147,11 @@ def test_env_depth_matches_the_sitl_depth_camera(cfg, pooling):
     env = make_env(cfg, drones=2)
     env.worlds[0].drones.positions_ned_m[:] = sim.world.drones.positions_ned_m
     img = env.renderers[0].render(sim.state.position_ned_m, sim.state.quat_wxyz)
-    got = encode_depth(img, cfg.camera_range_m) if pooling == "sample" else \
-        depth_observation(img, cfg)
+    if pooling == "min":
+        got = depth_observation(img, cfg)
+    else:  # the sampled rays: one row, or pool_rows rows, per block
+        got = encode_depth(min_rows(img, 1 if pooling == "sample" else cfg.pool_rows),
+                           cfg.camera_range_m)
     assert np.array_equal(got, depth_observation(frame.data, cfg))
     # mid-street, accelerating (tilted), with both drones placed in view
     world = World(course, seed=9)
@@ -175,6 +180,33 @@ def test_sampled_image_is_close_to_the_block_minimum(cfg):
     a = env._observe([0])["depth"][0].astype(int)
     b = full._observe([0])["depth"][0].astype(int)
     assert (a >= b).all() and np.mean(a - b <= 2) > 0.6  # ground rows differ most
+
+
+def test_rowmin_keeps_a_distant_drone_that_one_pixel_per_block_loses(cfg):
+    """A random drone 14 m ahead at the flight altitude (0.6 m across: about 5 px of the
+    256 x 144 frame) falls between two of the 20 sampled rows; three rows per block see it,
+    as the block minimum of the full frame does. Their middle row is the sampled one, so
+    the image lies between the two others everywhere."""
+    from dataclasses import replace
+    env = {pool: make_env(replace(cfg, pooling=pool), drones=1)
+           for pool in ("sample", "rowmin", "min")}
+    img = {}
+    for pool, e in env.items():
+        place(e, (-8.0, 11.0))  # the east street, looking north along it
+        e.worlds[0].drones.positions_ned_m[:] = [[6.0, 11.0, e.alt_down]]
+        img[pool] = e._observe([0])["depth"][0, 0].astype(int)
+    near = 14.0 / cfg.camera_range_m * 255  # the drone's depth
+    centre = (slice(6, 12), slice(44, 56))  # round the image centre, above the ground's rows
+    assert (img["sample"][centre] == 255).all()  # lost between the sampled rows: open sky
+    assert abs(img["rowmin"][centre].min() - near) < 10
+    assert abs(int(img["rowmin"][centre].min()) - int(img["min"][centre].min())) <= 2
+    assert (img["rowmin"] >= img["min"]).all() and (img["rowmin"] <= img["sample"]).all()
+
+
+def test_min_rows_takes_the_nearest_row_of_each_block():
+    d = np.arange(24, dtype=float).reshape(6, 4)[::-1]  # 6 rows, decreasing downwards
+    assert np.array_equal(min_rows(d, 3), d[[2, 5]])
+    assert np.array_equal(min_rows(d, 1), d)
 
 
 def test_tilt_quaternion_pitches_forward_to_accelerate_north():

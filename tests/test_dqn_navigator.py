@@ -97,6 +97,15 @@ def test_cli_refuses_a_bad_scenario(capsys):
     assert main(["eval", "dqn", "--scenario", "0", "--checkpoint", "/nonexistent.pt"]) == 2
 
 
+def test_train_cli_refuses_a_bad_depth_pooling(capsys):
+    from policy.cli import main
+    with pytest.raises(SystemExit) as e:  # argparse's own refusal of a choice
+        main(["train", "dqn", "--scenario", "1", "--pooling", "max"])
+    assert e.value.code == 2 and "--pooling" in capsys.readouterr().err
+    assert main(["train", "dqn", "--scenario", "1", "--pooling", "rowmin", "--pool-rows", "0"]) == 2
+    assert "--pool-rows" in capsys.readouterr().err
+
+
 def test_mission_carries_the_goal():
     from autopilot.mission import race_mission_from_course
     m = race_mission_from_course(load_course("neighborhood"))

@@ -13,7 +13,8 @@ navigator sees in flight:
   :class:`sitl.referee.StaticGeometry` and the drone spheres, tested every sub-step;
 * depth: the airframe's depth camera (256x144, its mount) at 20x100: by default the SITL
   camera's rays at one pixel per block (:mod:`policy.neighborhood.depth`, equal to the SITL
-  frame at those pixels), or (``pooling="min"``) the full frame of
+  frame at those pixels), the nearest of ``pool_rows`` rows per block at the block's centre
+  column (``pooling="rowmin"``: small obstacles stay in view), or (``pooling="min"``) the full frame of
   :class:`sitl.camera.DepthRenderer` min-pooled by :func:`sitl.camera.downsample_depth`;
 * attitude: level at constant yaw plus the tilt a multirotor needs for the commanded
   horizontal acceleration (thrust along ``a - g``), so the camera pitches as in flight.
@@ -51,7 +52,8 @@ import numpy as np
 
 from missions.course import Course, point_in_polygon
 from missions.frames import rotmat_to_quat
-from policy.neighborhood.depth import SampledDepthRenderer, sample_depth, sample_pixels
+from policy.neighborhood.depth import (SampledDepthRenderer, min_rows, sample_depth,
+                                       sample_pixels)
 from sitl.camera import CameraModel, DepthRenderer, downsample_depth, project_points
 from sitl.referee import StaticGeometry
 from sitl.world import RandomDroneSwarm, World
@@ -88,7 +90,9 @@ class EnvConfig:
     camera_pos_frd_m: tuple[float, float, float] = (0.12, 0.0, 0.05)
     camera_pitch_deg: float = 0.0
     camera_range_m: float = 20.0
-    pooling: str = "min"  # 20x100 from the frame: "min" per block, or "sample" one pixel each
+    pooling: str = "min"  # 20x100 from the frame: "min" per block, "sample" one pixel each,
+    # or "rowmin": the nearest of pool_rows rows at each block's centre column
+    pool_rows: int = 3
     shaping: str = "euclid"  # d_goal of the shaping term: "euclid" (seed 003) or "path"
 
     def camera(self) -> CameraModel:
@@ -210,13 +214,26 @@ def encode_depth(depth_m: np.ndarray, range_m: float) -> np.ndarray:
 def depth_observation(frame_m: np.ndarray, cfg: EnvConfig) -> np.ndarray:
     """A full depth frame (H, W) metres -> the observation's depth part (1, h, w) uint8, pooled
     as ``cfg.pooling`` says (:mod:`policy.neighborhood.depth`)."""
-    if cfg.pooling == "sample":
-        small = sample_depth(frame_m, *sample_pixels(cfg.camera(), cfg.img_h, cfg.img_w))
+    if cfg.pooling in SAMPLED:
+        k = _rows_per_block(cfg)
+        small = min_rows(sample_depth(frame_m, *sample_pixels(cfg.camera(), cfg.img_h,
+                                                              cfg.img_w, k)), k)
     elif cfg.pooling == "min":
         small = downsample_depth(frame_m, cfg.img_h, cfg.img_w)
     else:
-        raise ValueError(f"pooling must be 'min' or 'sample', got {cfg.pooling!r}")
+        raise ValueError(f"pooling must be 'min', 'sample' or 'rowmin', got {cfg.pooling!r}")
     return encode_depth(small, cfg.camera_range_m)
+
+
+SAMPLED = ("sample", "rowmin")  # poolings that read some of the frame's pixels only
+
+
+def _rows_per_block(cfg: EnvConfig) -> int:
+    if cfg.pooling == "sample":
+        return 1
+    if cfg.pool_rows < 1:
+        raise ValueError(f"pool_rows must be at least 1, got {cfg.pool_rows}")
+    return int(cfg.pool_rows)
 
 
 class NeighborhoodEnv:
@@ -238,8 +255,8 @@ class NeighborhoodEnv:
         self.limits = fence_limits(course)
         self.start_distance = float(np.linalg.norm(self.goal - self.start))
         self.worlds = [World(course, seed=i) for i in range(self.num_envs)]
-        if cfg.pooling == "sample":  # only the rays of the sampled pixels
-            px = sample_pixels(self.model, cfg.img_h, cfg.img_w)
+        if cfg.pooling in SAMPLED:  # only the rays of the sampled pixels
+            px = sample_pixels(self.model, cfg.img_h, cfg.img_w, _rows_per_block(cfg))
             self.renderers = [SampledDepthRenderer(w, self.model, *px) for w in self.worlds]
         else:
             self.renderers = [DepthRenderer(w, self.model) for w in self.worlds]
@@ -387,13 +404,13 @@ class NeighborhoodEnv:
 
     def render_depth(self, i: int) -> np.ndarray:
         """Copy ``i``'s depth image in metres at its current pose: the full frame (H, W) with
-        ``pooling="min"``, the sampled pixels (h, w) with ``"sample"``."""
+        ``pooling="min"``, the sampled pixels (h * rows, w) with ``"sample"`` and ``"rowmin"``."""
         return self.renderers[i].render(self.p[i], self._quat(i))
 
     def _depth(self, i: int) -> np.ndarray:
         img = self.render_depth(i)
-        if self.cfg.pooling == "sample":
-            return encode_depth(img, self.cfg.camera_range_m)
+        if self.cfg.pooling in SAMPLED:
+            return encode_depth(min_rows(img, _rows_per_block(self.cfg)), self.cfg.camera_range_m)
         return depth_observation(img, self.cfg)
 
     def _observe(self, idx) -> dict:

@@ -58,14 +58,15 @@ def default_weights(scenario: int) -> Path:
 def train_scenario(scenario: int, args: dqn.Args, num_envs: int = 4, dueling: bool = False,
                    run_dir: Path | None = None, cfg: EnvConfig | None = None,
                    on_progress=None, random_start_prob: float = 0.5, eval_episodes: int = 20,
-                   reselect_episodes: int = 100
+                   reselect_episodes: int = 100, threads: int = 1
                    ) -> tuple[Path, dqn.TrainResult]:
     """Train one scenario; returns the checkpoint path and the training result. Every
     ``args.eval_every`` steps the greedy network flies ``eval_episodes`` episodes from the
     start (seeds apart from the final evaluation's); the best one is kept, or with
     ``args.reselect_top`` the best of that many finalists flown again for
-    ``reselect_episodes`` episodes on other seeds."""
-    torch.set_num_threads(1)
+    ``reselect_episodes`` episodes on other seeds. ``threads``: torch's threads for the
+    gradient steps (the environment steps on one)."""
+    torch.set_num_threads(int(threads))
     course = scenario_course(scenario)
     cfg = cfg or config_for_airframe(AIRFRAME, random_start_prob=random_start_prob)
     env = NeighborhoodEnv(course, num_envs, cfg)
@@ -195,6 +196,12 @@ def train_main(argv: list[str]) -> int:
                     help="episodes of each greedy evaluation during training (with --eval-every)")
     ap.add_argument("--reselect-episodes", type=int, default=100,
                     help="episodes each finalist flies again at the end (with --reselect-top)")
+    ap.add_argument("--pooling", choices=("sample", "rowmin", "min"), default="sample",
+                    help="20x100 depth image from the 256x144 frame: one pixel per block, the "
+                    "nearest of --pool-rows rows per block, or the block minimum "
+                    "(policy/neighborhood/depth.py)")
+    ap.add_argument("--pool-rows", type=int, default=3, help="rows per block with rowmin")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
     ap.add_argument("--run-dir", type=Path, default=None, help="run folder (default runs/...)")
     ap.add_argument("--save", type=Path, default=None,
                     help="copy the checkpoint here (e.g. policy/weights/dqn/dqn_scenario0.pt)")
@@ -207,11 +214,16 @@ def train_main(argv: list[str]) -> int:
     scenario_course(ns.scenario)
     if ns.num_envs < 1:
         raise UsageError("--num-envs must be at least 1")
+    if ns.pool_rows < 1 or ns.threads < 1:
+        raise UsageError("--pool-rows and --threads must be at least 1")
     args = dqn.Args(**{f.name: getattr(ns, f.name) for f in fields(dqn.Args)})
+    cfg = config_for_airframe(AIRFRAME, random_start_prob=ns.random_start_prob,
+                              pooling=ns.pooling, pool_rows=ns.pool_rows)
     ckpt, res = train_scenario(ns.scenario, args, ns.num_envs, ns.dueling, ns.run_dir,
-                               on_progress=_progress, random_start_prob=ns.random_start_prob,
+                               cfg=cfg, on_progress=_progress,
+                               random_start_prob=ns.random_start_prob,
                                eval_episodes=ns.eval_episodes,
-                               reselect_episodes=ns.reselect_episodes)
+                               reselect_episodes=ns.reselect_episodes, threads=ns.threads)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     tail = res.episode_log[-100:]
