@@ -179,3 +179,43 @@ def test_spawn_yaw_turns_training_starts_only():
     assert np.array_equal(test.yaw, ref.yaw)  # the paper's test protocol is untouched
     with pytest.raises(EnvError, match="spawn_yaw_deg"):
         EnvConfig(spawn_yaw_deg=200.0)
+
+
+def test_approach_starts_lie_in_front_of_the_next_gate_facing_it():
+    """With spawn_approach_deg the share of training starts asked for lies in front of the
+    next gate (behind its plane, off its axis by at most the bound, 3 m to the range bound
+    away) and faces its centre; before the curriculum and in test mode nothing moves."""
+    from policy.track11.env import APPROACH_HEIGHT_M, APPROACH_MIN_M
+    course = load_course("track11-train")
+    cfg = EnvConfig(spawn_approach_deg=60.0, spawn_approach_prob=0.5, spawn_approach_max_m=10.0,
+                    spawn_yaw_start_steps=400, spawn_yaw_ramp_steps=0)
+    plain = Track11Env(course, EnvConfig(), 400, seed=3)
+    plain.reset(start_gates=np.arange(400) % 11)
+    env = Track11Env(course, cfg, 400, seed=3)
+    env.reset(start_gates=np.arange(400) % 11)
+    assert np.array_equal(env.pos, plain.pos)  # the curriculum has not started
+    env.step(np.zeros(400, int))  # 400 environment steps
+    env.reset(start_gates=np.arange(400) % 11)
+    moved = np.linalg.norm(env.pos - plain.pos, axis=1) > 1e-9
+    assert 0.4 < moved.mean() < 0.6
+    g = env.geom
+    nxt = env.target[moved]
+    rel = env.pos[moved] - g.center[nxt]
+    s = np.einsum("ij,ij->i", rel, g.normal[nxt])  # along the flight direction
+    u = np.einsum("ij,ij->i", rel, g.right[nxt])
+    r = np.hypot(s, u)
+    assert (s < 0).all() and (r >= APPROACH_MIN_M - 1e-9).all() and (r <= 10.0 + 1e-9).all()
+    off = np.degrees(np.arctan2(np.abs(u), -s))
+    assert off.max() <= 60.0 + 1e-6 and off.max() > 50.0
+    assert (np.abs(rel[:, 2]) <= APPROACH_HEIGHT_M + 1e-9).all()
+    to_gate = g.center[nxt] - env.pos[moved]
+    assert np.allclose(env.yaw[moved], np.arctan2(to_gate[:, 1], to_gate[:, 0]))
+    assert np.allclose(env.d_prev[moved], np.linalg.norm(to_gate, axis=1))
+    test = Track11Env(course, cfg, 11, mode="test")
+    ref = Track11Env(course, EnvConfig(), 11, mode="test")
+    test.env_steps = 10_000
+    test.reset(start_gates=np.arange(11))
+    ref.reset(start_gates=np.arange(11))
+    assert np.array_equal(test.pos, ref.pos) and np.array_equal(test.yaw, ref.yaw)
+    with pytest.raises(EnvError, match="spawn_approach_deg"):
+        EnvConfig(spawn_approach_deg=90.0)

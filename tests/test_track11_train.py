@@ -74,3 +74,31 @@ def test_cli_train_and_eval_end_to_end(tmp_path, capsys):
     assert main(["train", "track11", "--algo", "ppo", "--reward", "nope"]) == 2
     assert main(["eval", "track11", "--checkpoint", str(tmp_path / "missing.pt")]) == 2
     assert "no such checkpoint" in capsys.readouterr().err
+
+
+def test_approach_tests_start_in_front_of_each_gate_and_count_like_the_protocol():
+    from policy.track11.env import EnvConfig, Track11Env
+    from policy.track11.evaluate import APPROACH_TEST_M, approach_poses
+    course = load_course("track11-train")
+    geom = Track11Env(course, EnvConfig(), 1, mode="test").geom
+    first, pos = approach_poses(geom)
+    assert len(first) == 22 and sorted(set(first.tolist())) == list(range(11))
+    rel = pos - geom.center[first]
+    s = np.einsum("ij,ij->i", rel, geom.normal[first])
+    assert np.allclose(np.linalg.norm(rel, axis=1), APPROACH_TEST_M) and (s < 0).all()
+    assert np.allclose(np.degrees(np.arccos(-s / APPROACH_TEST_M)), 45.0)
+    forward = lambda o: np.zeros(len(o), int)  # noqa: E731  (action 0: forward)
+    res = run_tests(forward, course, EnvConfig(), approach=True)
+    assert res["tests"] == 22 and res["traversal_total"] == 22 * 11
+    assert res["collision"] + res["untraversed"] + res["circuit"] == 22
+    assert [t["first_gate"] for t in res["per_test"]] == first.tolist()
+
+
+def test_keeper_adds_the_approach_tests_when_trained_with_approach_starts(tmp_path):
+    args = ppo_discrete.Args(reward="crm", state="mttm", total_timesteps=64, num_envs=2,
+                             num_steps=32, eval_every_steps=32, out_dir=str(tmp_path),
+                             spawn_approach_deg=45.0)
+    _, keeper, folder, _, _ = ppo_discrete.train(args)
+    assert "approach_traversal" in keeper.best
+    assert all("approach_traversal" in r for r in keeper.rows)
+    assert "approach_traversal" in (folder / "progress.csv").read_text()

@@ -54,6 +54,13 @@ class TaskArgs:
     spawn_yaw_deg: float = 0.0
     """training starts turned from the next gate by a uniform angle up to this, deg (ours;
     0: facing it, as the paper)"""
+    spawn_approach_deg: float = 0.0
+    """approach starts (ours; 0: none): a share of the training starts in front of the next
+    gate, off its axis by up to this, deg, facing it"""
+    spawn_approach_prob: float = 0.5
+    """share of the training starts that are approach starts"""
+    spawn_approach_max_m: float = 12.0
+    """farthest an approach start lies from its gate, m"""
     seed: int = 1
     """seed of torch, numpy and the environments (Table 1: 1)"""
     total_timesteps: int = 150_000
@@ -70,7 +77,10 @@ class TaskArgs:
 
 def env_config(a: TaskArgs) -> EnvConfig:
     return EnvConfig(airframe=a.airframe, reward=RewardSpec(method=a.reward),
-                     state=StateSpec(method=a.state), spawn_yaw_deg=a.spawn_yaw_deg)
+                     state=StateSpec(method=a.state), spawn_yaw_deg=a.spawn_yaw_deg,
+                     spawn_approach_deg=a.spawn_approach_deg,
+                     spawn_approach_prob=a.spawn_approach_prob,
+                     spawn_approach_max_m=a.spawn_approach_max_m)
 
 
 def training_courses(a: TaskArgs) -> list:
@@ -112,7 +122,8 @@ def run_dir(a: TaskArgs, algo: str) -> Path:
 
 class BestKeeper:
     """Tests the policy on the training course every ``every`` steps; keeps the best state
-    (most traversals, then circuits) and logs the learning curve to ``progress.csv``."""
+    (most traversals, then circuits; with approach starts, the traversals of the approach
+    tests are added) and logs the learning curve to ``progress.csv``."""
 
     def __init__(self, a: TaskArgs, net: nn.Module, folder: Path):
         self.a, self.net, self.folder = a, net, folder
@@ -121,6 +132,7 @@ class BestKeeper:
         self.next_at = a.eval_every_steps
         self.best: dict | None = None
         self.best_state: dict | None = None
+        self._best_key: tuple = ()
         self.rows: list[dict] = []
         self.t0 = time.perf_counter()
 
@@ -129,19 +141,28 @@ class BestKeeper:
             return
         self.next_at = step + self.a.eval_every_steps
         self.net.eval()
-        runs = [run_tests(lambda o: self.net.act(o, True), c, self.config)
-                for c in self.courses]
+        act = lambda o: self.net.act(o, True)  # noqa: E731
+        runs = [run_tests(act, c, self.config) for c in self.courses]
+        # trained with approach starts: the approach tests of the training courses count too
+        approach = [run_tests(act, c, self.config, approach=True) for c in self.courses] \
+            if self.config.spawn_approach_deg > 0 else []
         self.net.train()
         res = {k: sum(r[k] for r in runs) for k in ("traversal", "collision", "untraversed",
                                                      "circuit", "traversal_total")}
         res["traversal_rate"] = res["traversal"] / res["traversal_total"]
-        key = (res["traversal"], res["circuit"])
-        if self.best is None or key > (self.best["traversal"], self.best["circuit"]):
+        res["approach_traversal"] = sum(r["traversal"] for r in approach)
+        key = (res["traversal"] + res["approach_traversal"], res["circuit"])
+        if self.best is None or key > self._best_key:
             self.best = {k: res[k] for k in ("traversal", "traversal_rate", "collision",
                                              "untraversed", "circuit")} | {"step": step}
+            if approach:
+                self.best["approach_traversal"] = res["approach_traversal"]
+            self._best_key = key
             self.best_state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
         row = {"global_step": step, "wall_s": round(time.perf_counter() - self.t0, 1),
                "train_traversal": res["traversal"], "train_circuits": res["circuit"], **extra}
+        if approach:
+            row["approach_traversal"] = res["approach_traversal"]
         self.rows.append(row)
         with open(self.folder / "progress.csv", "w", newline="") as fh:
             w = csv.DictWriter(fh, list({k: 0 for r in self.rows for k in r}))

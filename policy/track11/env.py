@@ -91,6 +91,10 @@ class EnvError(ValueError):
     """An invalid environment setting."""
 
 
+APPROACH_MIN_M = 3.0  # the nearest an approach start lies to its gate
+APPROACH_HEIGHT_M = 0.5  # ... and its height off the gate centre's, up to
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """The task: vehicle, timing, action magnitudes, reward and state."""
@@ -110,6 +114,12 @@ class EnvConfig:
     spawn_yaw_deg: float = 0.0  # training starts turned by up to this from the next gate
     spawn_yaw_start_steps: int = CURRICULUM_START_STEPS  # ... growing as curriculum()
     spawn_yaw_ramp_steps: int = CURRICULUM_RAMP_STEPS
+    # approach starts (ours, off by default): this share of training starts lies in front of
+    # the next gate, off its axis by up to spawn_approach_deg and up to spawn_approach_max_m
+    # away, facing it; both bounds grow as curriculum() (with the spawn_yaw steps)
+    spawn_approach_deg: float = 0.0
+    spawn_approach_prob: float = 0.5
+    spawn_approach_max_m: float = 12.0
     reward: RewardSpec = field(default_factory=RewardSpec)
     state: StateSpec = field(default_factory=StateSpec)
 
@@ -120,6 +130,13 @@ class EnvConfig:
             raise EnvError("time constants must be > 0")
         if not 0.0 <= self.spawn_yaw_deg <= 180.0:
             raise EnvError(f"spawn_yaw_deg must be in [0, 180], got {self.spawn_yaw_deg:g}")
+        if not 0.0 <= self.spawn_approach_deg <= 85.0:
+            raise EnvError(f"spawn_approach_deg must be in [0, 85], got "
+                           f"{self.spawn_approach_deg:g}")
+        if not 0.0 <= self.spawn_approach_prob <= 1.0 or self.spawn_approach_max_m < \
+                APPROACH_MIN_M:
+            raise EnvError(f"spawn_approach_prob must be in [0, 1] and spawn_approach_max_m "
+                           f">= {APPROACH_MIN_M:g} m")
         if self.action_set not in ACTION_SETS:
             raise EnvError(f"unknown action set {self.action_set!r} "
                            f"(expected {' or '.join(ACTION_SETS)})")
@@ -204,6 +221,36 @@ class Track11Env:
         self.decisions[idx] = 0
         self.d_prev[idx] = np.linalg.norm(self.pos[idx] - c[nxt], axis=1)
         self.alive[idx] = True
+        self._approach_starts(np.asarray(idx).reshape(-1), nxt.reshape(-1))
+
+    def _approach_starts(self, idx: np.ndarray, nxt: np.ndarray) -> None:
+        """Move some of the drones just spawned to a start in front of their next gate:
+        ``r`` from its centre (APPROACH_MIN_M .. the bound), ``phi`` off its axis, facing
+        its centre. Starts outside the fence stay at the gate they were given."""
+        cfg = self.cfg
+        if cfg.spawn_approach_deg <= 0.0 or self.mode != "train" or not len(idx):
+            return
+        k = curriculum(self.env_steps, cfg.spawn_yaw_start_steps, cfg.spawn_yaw_ramp_steps)
+        if k <= 0.0:
+            return
+        pick = self.rng.random(len(idx)) < cfg.spawn_approach_prob
+        idx, nxt = idx[pick], nxt[pick]
+        n = len(idx)
+        if not n:
+            return
+        r = self.rng.uniform(APPROACH_MIN_M, APPROACH_MIN_M + k * (cfg.spawn_approach_max_m
+                                                                   - APPROACH_MIN_M), n)
+        phi = np.radians(self.rng.uniform(-1.0, 1.0, n) * k * cfg.spawn_approach_deg)
+        g = self.geom
+        p = (g.center[nxt] - g.normal[nxt] * (r * np.cos(phi))[:, None]
+             + g.right[nxt] * (r * np.sin(phi))[:, None])
+        p[:, 2] += self.rng.uniform(-APPROACH_HEIGHT_M, APPROACH_HEIGHT_M, n)
+        ok = geo.fence_inside(g, p.T, np.ones(n, bool))
+        idx, nxt, p = idx[ok], nxt[ok], p[ok]
+        delta = g.center[nxt] - p
+        self.pos[idx] = p
+        self.yaw[idx] = np.arctan2(delta[:, 1], delta[:, 0])
+        self.d_prev[idx] = np.linalg.norm(delta, axis=1)
 
     def spawn_yaw_now(self) -> float:
         """The largest start turn now, deg (the curriculum; 0 in test mode)."""
