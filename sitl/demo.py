@@ -61,6 +61,8 @@ def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: floa
     print(f"demo: starting mavrace-sitl {' '.join(stack.config.sitl_command()[3:])}",
           flush=True)
     result = None
+    seen: list[dict] = []  # the referee's result, wherever it is read
+    buf = b""
     try:
         stack.start_sitl()
         ref = _connect_referee(ports.sim)
@@ -69,9 +71,8 @@ def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: floa
                   f"{' '.join(stack.config.autopilot_command()[3:])}", flush=True)
             stack.start_autopilot(stdout=subprocess.PIPE)
             pilot = stack.autopilot
-            buf = b""
             while pilot.poll() is None:
-                buf = _pump_events(ref, buf, 0.2)
+                buf = _pump_events(ref, buf, 0.2, seen)
             said = pilot.stdout.read().strip()
             if said:
                 print(f"  autopilot: {said}")
@@ -81,8 +82,8 @@ def run_demo(course: Course, airframe: Airframe, cfg: SimConfig, max_sim_s: floa
             client = connect_retry("127.0.0.1", ports.sim, origin=(o.lat_deg, o.lon_deg,
                                                                    o.alt_m))
             ref.setblocking(False)
-            _fly(client, ref, course)
-        result = _read_result(ref)
+            buf = _fly(client, ref, course, seen)
+        result = _read_result(ref, buf, seen)
         stack.sitl.wait(timeout=20)
     finally:
         stack.stop()
@@ -115,34 +116,39 @@ def _connect_referee(port: int, timeout_s: float = 20.0) -> socket.socket:
             time.sleep(0.1)
 
 
-def _pump_events(ref: socket.socket, buf: bytes, timeout_s: float) -> bytes:
+def _pump_events(ref: socket.socket, buf: bytes, timeout_s: float,
+                 seen: list[dict]) -> bytes:
     ref.settimeout(timeout_s)
     try:
         chunk = ref.recv(65536)
     except (TimeoutError, BlockingIOError):
         return buf
-    buf += chunk
+    return _take_lines(buf + chunk, seen)
+
+
+def _take_lines(buf: bytes, seen: list[dict]) -> bytes:
+    """Print the complete event lines in ``buf``; a result event goes to ``seen`` (it can
+    arrive while the flight is still being pumped). Returns the incomplete rest."""
     while b"\n" in buf:
         line, buf = buf.split(b"\n", 1)
-        _print_event(json.loads(line))
+        ev = json.loads(line)
+        if ev.get("event") == "result":
+            seen.append(ev)
+        else:
+            _print_event(ev)
     return buf
 
 
-def _read_result(ref: socket.socket) -> dict | None:
+def _read_result(ref: socket.socket, buf: bytes, seen: list[dict]) -> dict | None:
+    """The referee's result: the one already seen, or the next one on ``ref``."""
     ref.setblocking(True)
     ref.settimeout(20)
-    buf = b""
-    while True:
+    while not seen:
         chunk = ref.recv(65536)
         if not chunk:
             return None
-        buf += chunk
-        while b"\n" in buf:
-            line, buf = buf.split(b"\n", 1)
-            ev = json.loads(line)
-            if ev.get("event") == "result":
-                return ev
-            _print_event(ev)
+        buf = _take_lines(buf + chunk, seen)
+    return seen[0]
 
 
 def _print_event(ev: dict) -> None:
@@ -157,7 +163,10 @@ def _print_event(ev: dict) -> None:
     print(f"  referee: {kind}: {', '.join(parts)}", flush=True)
 
 
-def _fly(flyer: TestFlyerClient, ref: socket.socket, course: Course) -> None:
+def _fly(flyer: TestFlyerClient, ref: socket.socket, course: Course,
+         seen: list[dict]) -> bytes:
+    """Fly the gate plan and land; events are printed, a result goes to ``seen``. Returns
+    the unread rest of the referee stream."""
     ctl = TestController(max_speed_mps=4.0)
     plan = gate_plan(course)
     home = np.array([course.start.north_m, course.start.east_m, 0.3])
@@ -186,13 +195,11 @@ def _fly(flyer: TestFlyerClient, ref: socket.socket, course: Course) -> None:
         landed = landing and st.position_ned_m[2] > -0.08 and abs(st.velocity_ned_mps[2]) < 0.1
         flyer.send_motors(motors if not landed else [0.0] * 4, armed=not landed)
         try:
-            buf += ref.recv(65536)
+            buf = _take_lines(buf + ref.recv(65536), seen)
         except BlockingIOError:
             pass
-        while b"\n" in buf:
-            line, buf = buf.split(b"\n", 1)
-            _print_event(json.loads(line))
     flyer.close()
+    return buf
 
 
 def _yaw(q) -> float:

@@ -153,3 +153,26 @@ def test_instance_n_serves_on_4560_plus_n():
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_demo_keeps_a_result_that_arrives_while_the_flight_is_pumped():
+    """The referee may send its result before the flight loop sees the end of the sensor
+    stream; the demo must not print it away and then wait for a second one."""
+    from sitl import demo
+    ours, sitl_side = socket.socketpair()
+    seen: list[dict] = []
+    sitl_side.sendall(b'{"event": "gate", "index": 0}\n{"event": "result", "completed": true}'
+                      b'\n{"event": "bye"')
+    rest = demo._take_lines(ours.recv(65536), seen)
+    assert seen == [{"event": "result", "completed": True}] and rest == b'{"event": "bye"'
+    sitl_side.close()  # nothing more comes: the result already read is the answer
+    assert demo._read_result(ours, rest, seen) == {"event": "result", "completed": True}
+    ours.close()
+    # and a result that comes later, split across two reads, is read off the socket
+    ours, sitl_side = socket.socketpair()
+    seen = []
+    sitl_side.sendall(b'{"event": "res')
+    sitl_side.sendall(b'ult", "completed": false}\n')
+    assert demo._read_result(ours, b"", seen) == {"event": "result", "completed": False}
+    ours.close()
+    sitl_side.close()
