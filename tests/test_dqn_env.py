@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from missions.course import load_course
-from policy.neighborhood.env import (CRASH, FENCE, GOAL, INNOCENT, REWARDS, NeighborhoodEnv,
+from policy.neighborhood.env import (CRASH, FENCE, GOAL, INNOCENT, REWARDS, EnvConfig,
+                                     NeighborhoodEnv,
                                      apply_actions, build_scalars, config_for_airframe,
                                      depth_observation, encode_depth, fence_distances, fence_limits,
                                      tilt_quaternion)
@@ -215,3 +216,10 @@ def test_tilt_quaternion_pitches_forward_to_accelerate_north():
     assert pitch == pytest.approx(-math.atan(2.0 / 9.80665)) and abs(roll) < 1e-9
     roll, pitch, yaw = quat_to_euler(tilt_quaternion(np.array([0.0, 2.0]), 0.0))
     assert roll == pytest.approx(math.atan(2.0 / 9.80665)) and abs(pitch) < 1e-9
+
+
+@pytest.mark.parametrize("kw, field", [({"pooling": "max"}, "pooling"),
+                                       ({"pool_rows": 0}, "pool_rows")])
+def test_env_config_refuses_a_bad_depth_pooling(kw, field):
+    with pytest.raises(ValueError, match=field):
+        EnvConfig(**kw)

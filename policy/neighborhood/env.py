@@ -67,6 +67,10 @@ GOAL, CRASH, INNOCENT, FENCE, TIMEOUT = "goal", "crash", "innocent", "fence", "t
 REWARDS = {GOAL: 100.0, CRASH: -100.0, FENCE: -100.0, INNOCENT: -10.0}  # Table II
 
 
+SAMPLED = ("sample", "rowmin")  # poolings that read some of the frame's pixels only
+POOLINGS = ("min", *SAMPLED)
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Task constants. The airframe-derived ones (``tau_s``, camera, radius) come from
@@ -94,6 +98,12 @@ class EnvConfig:
     # or "rowmin": the nearest of pool_rows rows at each block's centre column
     pool_rows: int = 3
     shaping: str = "euclid"  # d_goal of the shaping term: "euclid" (seed 003) or "path"
+
+    def __post_init__(self):
+        if self.pooling not in POOLINGS:
+            raise ValueError(f"pooling must be 'min', 'sample' or 'rowmin', got {self.pooling!r}")
+        if self.pool_rows < 1:
+            raise ValueError(f"pool_rows must be at least 1, got {self.pool_rows}")
 
     def camera(self) -> CameraModel:
         return CameraModel(self.camera_width_px, self.camera_height_px, self.camera_hfov_deg,
@@ -218,22 +228,13 @@ def depth_observation(frame_m: np.ndarray, cfg: EnvConfig) -> np.ndarray:
         k = _rows_per_block(cfg)
         small = min_rows(sample_depth(frame_m, *sample_pixels(cfg.camera(), cfg.img_h,
                                                               cfg.img_w, k)), k)
-    elif cfg.pooling == "min":
+    else:  # "min" (EnvConfig checks the name)
         small = downsample_depth(frame_m, cfg.img_h, cfg.img_w)
-    else:
-        raise ValueError(f"pooling must be 'min', 'sample' or 'rowmin', got {cfg.pooling!r}")
     return encode_depth(small, cfg.camera_range_m)
 
 
-SAMPLED = ("sample", "rowmin")  # poolings that read some of the frame's pixels only
-
-
 def _rows_per_block(cfg: EnvConfig) -> int:
-    if cfg.pooling == "sample":
-        return 1
-    if cfg.pool_rows < 1:
-        raise ValueError(f"pool_rows must be at least 1, got {cfg.pool_rows}")
-    return int(cfg.pool_rows)
+    return 1 if cfg.pooling == "sample" else int(cfg.pool_rows)
 
 
 class NeighborhoodEnv:

@@ -220,9 +220,7 @@ def train_main(argv: list[str]) -> int:
     cfg = config_for_airframe(AIRFRAME, random_start_prob=ns.random_start_prob,
                               pooling=ns.pooling, pool_rows=ns.pool_rows)
     ckpt, res = train_scenario(ns.scenario, args, ns.num_envs, ns.dueling, ns.run_dir,
-                               cfg=cfg, on_progress=_progress,
-                               random_start_prob=ns.random_start_prob,
-                               eval_episodes=ns.eval_episodes,
+                               cfg=cfg, on_progress=_progress, eval_episodes=ns.eval_episodes,
                                reselect_episodes=ns.reselect_episodes, threads=ns.threads)
     if sys.stderr.isatty():
         sys.stderr.write("\n")

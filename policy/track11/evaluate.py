@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from missions.course import Course
+from policy.env.geometry import compile_course, fence_inside
 from policy.track11.env import EnvConfig, Track11Env
 
 ROWS = ("traversal", "collision", "untraversed", "circuit")
@@ -37,7 +38,7 @@ def run_tests(act: Callable[[np.ndarray], np.ndarray], course: Course,
     n = course_gate_count(course)
     starts = None
     if approach:
-        starts = approach_poses(Track11Env(course, config, 1, mode="test").geom)
+        starts = approach_poses(compile_course(course))
         n = len(starts[0])
     env = Track11Env(course, config, n, mode="test")
     g = env.geom.n_gates
@@ -103,7 +104,6 @@ def approach_poses(geom, distance_m: float = APPROACH_TEST_M,
     """Approach-test starts: for every gate and angle, the point ``distance_m`` in front of
     the gate, that far off its axis, at its centre's height, kept when inside the fence.
     Returns (first gates (n,), positions (n, 3))."""
-    from policy.env.geometry import fence_inside
     gates, pos = [], []
     for i in range(geom.n_gates):
         for a in np.radians(angles_deg):
