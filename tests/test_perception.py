@@ -138,6 +138,61 @@ def test_refiner_moves_a_wrong_map_entry_onto_the_seen_gate(godrones):
     assert ref.observations[3] == n
 
 
+def test_refiner_does_not_locate_detections_with_guessed_corners(godrones):
+    """A detection whose corners a network regressed (``corners_fit`` False) is never put
+    through PnP; the same detection with fitted corners is."""
+    from dataclasses import replace
+    course, cam, render = godrones
+    mission = race_mission_from_course(course, noisy_map=False)
+    g = course.gates[3]
+    pos = _centre(g) - 6.0 * _normal(g)
+    q = euler_to_quat(0.0, 0.0, math.radians(g.yaw_deg))
+    dets = [d for d in detect_gates(render.render(pos, q)) if d.complete]
+    assert dets and all(d.corners_fit for d in dets)
+    guessed = [replace(d, corners_fit=False) for d in dets]
+    ref = GateRefiner(mission.race.gates)
+    assert ref.observe_detections(guessed, 1000, cam, pos, q, targets=(3,)) == {}
+    assert ref.observations[3] == 0
+    found = ref.observe_detections(dets, 2000, cam, pos, q, targets=(3,))
+    assert 3 in found and found[3][1] and ref.observations[3] == 1
+
+
+def _obs(centre, range_m=12.0):
+    from autopilot.perception import GateObservation
+    return GateObservation(0, np.array(centre, float), np.array([1.0, 0.0, 0.0]), range_m)
+
+
+def test_refiner_recovers_from_bad_first_observations():
+    """Three bad first sightings (a far gate seen through a near one, PnP metres short) no
+    longer lock the gate: the good sightings after them are outliers at first, and the fifth
+    consistent one in a row restarts the gate from the map and those five. Scattered
+    outliers do not restart it."""
+    from autopilot.mission import RaceGate
+    from autopilot.navigator.gate_refiner import REACQUIRE_N
+    true_c = np.array([17.0, 2.0, -3.0])
+    mapped = RaceGate(true_c + np.array([-1.0, 0.5, 0.2]), 0.33, 1.6, 1.6)
+    ref = GateRefiner((mapped,))
+    for c in ([13.9, 2.8, -1.6], [11.7, 2.3, -1.6], [13.9, 2.9, -4.6]):  # seen on a flight
+        assert ref.fuse(0, _obs(c)) is True
+    locked = ref.centre(0).copy()
+    assert np.linalg.norm(locked - true_c) > 2.5
+    rng = np.random.default_rng(0)
+    good = [true_c + rng.normal(0, 0.15, 3) for _ in range(REACQUIRE_N)]
+    for c in good[:-1]:
+        assert ref.fuse(0, _obs(c)) is False  # outliers of the locked centre
+        np.testing.assert_array_equal(ref.centre(0), locked)
+    assert ref.fuse(0, _obs(good[-1])) is True
+    assert ref.reacquired[0] == 1 and ref.observations[0] == REACQUIRE_N
+    assert np.linalg.norm(ref.centre(0) - true_c) < 0.2
+    # from there on the good centre holds, and scattered outliers never restart it
+    kept = ref.centre(0).copy()
+    for k in range(3 * REACQUIRE_N):
+        far = true_c + np.array([-4.0, 0.0, 0.0]) + np.array([0.0, 3.0 * (-1) ** k, 0.0])
+        assert ref.fuse(0, _obs(far)) is False
+    assert ref.reacquired[0] == 1
+    np.testing.assert_array_equal(ref.centre(0), kept)
+
+
 # ----------------------------------------------------------------------- camera stream
 def test_camera_link_gets_only_the_requested_stream_in_lockstep():
     """Against a real SITL: the description carries the camera model; nothing reaches the

@@ -22,7 +22,10 @@ weights: mAP@0.5 0.917 -> 0.935, mAP@0.5:0.95 0.599 -> 0.699, ``bench/bench_dete
 Corner refinement (on by default): inside a window round each box, the classical quad fit
 is run; where it finds one gate whose outline agrees with the box (IoU >= 0.7, not touching
 the window), its corners and opening replace the regressed corners (held-out median corner
-error 0.85 px against the network's own 1.5 px, ``bench/bench_detector.py``). The network
+error 0.85 px against the network's own 1.5 px, ``bench/bench_detector.py``), and
+``corners_fit`` is True; elsewhere the regressed corners stay and ``corners_fit`` is False
+(the gate-map refiner does not locate such a record: a low-scored phantom box between two
+nested gates, located by PnP on its guessed corners, once put a gate 8 m short). The network
 decides *what* is a gate; the colour mask only sharpens *where* its box and corners are.
 
 Which detector a navigator uses is the parameter ``VIS_DETECTOR`` (0 classical, 1 CNN):
@@ -130,13 +133,13 @@ class CnnGateDetector:
         for box, score, corners in zip(r["boxes"], r["scores"], r["corners"]):
             complete = bool(box[0] >= BORDER_PX and box[1] >= BORDER_PX
                             and box[2] <= w - BORDER_PX and box[3] <= h - BORDER_PX)
-            q, opening = order_corners(corners), None
+            q, opening, fitted = order_corners(corners), None, False
             if self.refine:
                 fit = refine_in_box(bgr, box)
                 if fit is not None:
-                    q, opening = fit.corners_px, fit.opening_px
-            out.append(CnnGateDetection(q, quad_area(q), complete, opening, float(score),
-                                        box.copy()))
+                    q, opening, fitted = fit.corners_px, fit.opening_px, True
+            out.append(CnnGateDetection(q, quad_area(q), complete, opening, corners_fit=fitted,
+                                        score=float(score), box_px=box.copy()))
         out.sort(key=lambda d: -d.area_px)
         return out
 

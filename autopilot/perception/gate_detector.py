@@ -39,6 +39,8 @@ class GateDetection:
     area_px: float
     complete: bool  # the frame lies wholly inside the image
     opening_px: np.ndarray | None = None  # (4, 2) the opening's corners, same order, if seen
+    corners_fit: bool = True  # corners fitted to the gate-colour pixels (False: regressed by a
+    # network, too loose for PnP: a 1.6 m gate 12 m away is 21 px wide)
 
     @property
     def center_px(self) -> np.ndarray:
