@@ -5,16 +5,17 @@ correcting a noisy map with its camera."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from autopilot.camlink import CameraLink
 from autopilot.control.airframes import airframe_params
-from autopilot.mission import race_mission_from_course
-from autopilot.navigator.gate_refiner import GateRefiner
+from autopilot.mission import RaceGate, race_mission_from_course
+from autopilot.navigator.gate_refiner import REACQUIRE_N, GateRefiner
 from autopilot.params import ParamStore
-from autopilot.perception import detect_gates, locate_gate
+from autopilot.perception import GateObservation, detect_gates, locate_gate
 from autopilot.perception.gate_detector import diagonal_intersection, order_corners
 from autopilot.runner import fly_race
 from conftest import sitl_process
@@ -117,7 +118,6 @@ def test_refiner_moves_a_wrong_map_entry_onto_the_seen_gate(godrones):
     mission = race_mission_from_course(course, noisy_map=False)
     gates = list(mission.race.gates)
     true_c = gates[3].position_ned_m.copy()
-    from dataclasses import replace
     gates[3] = replace(gates[3], position_ned_m=true_c + np.array([1.5, -2.0, 0.3]))
     ref = GateRefiner(tuple(gates))
     g = course.gates[3]
@@ -141,7 +141,6 @@ def test_refiner_moves_a_wrong_map_entry_onto_the_seen_gate(godrones):
 def test_refiner_does_not_locate_detections_with_guessed_corners(godrones):
     """A detection whose corners a network regressed (``corners_fit`` False) is never put
     through PnP; the same detection with fitted corners is."""
-    from dataclasses import replace
     course, cam, render = godrones
     mission = race_mission_from_course(course, noisy_map=False)
     g = course.gates[3]
@@ -158,7 +157,6 @@ def test_refiner_does_not_locate_detections_with_guessed_corners(godrones):
 
 
 def _obs(centre, range_m=12.0):
-    from autopilot.perception import GateObservation
     return GateObservation(0, np.array(centre, float), np.array([1.0, 0.0, 0.0]), range_m)
 
 
@@ -167,8 +165,6 @@ def test_refiner_recovers_from_bad_first_observations():
     longer lock the gate: the good sightings after them are outliers at first, and the fifth
     consistent one in a row restarts the gate from the map and those five. Scattered
     outliers do not restart it."""
-    from autopilot.mission import RaceGate
-    from autopilot.navigator.gate_refiner import REACQUIRE_N
     true_c = np.array([17.0, 2.0, -3.0])
     mapped = RaceGate(true_c + np.array([-1.0, 0.5, 0.2]), 0.33, 1.6, 1.6)
     ref = GateRefiner((mapped,))

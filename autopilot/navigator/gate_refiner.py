@@ -78,7 +78,7 @@ class GateRefiner:
         """The same for detections already made of the frame taken at ``t_us`` (once per
         frame time): ``{target: (index of the detection associated with it, fused)}``;
         incomplete detections and those whose corners were not fitted to the image
-        (``corners_fit``: a network's guess) are skipped, ``fused`` is False for an outlier."""
+        (``corners_fit``: a network's guess) are skipped, ``fused`` as :meth:`fuse` returns."""
         if self._last_frame_us is not None and t_us <= self._last_frame_us:
             return {}
         self._last_frame_us = int(t_us)
@@ -110,7 +110,8 @@ class GateRefiner:
 
     def fuse(self, i: int, o) -> bool:
         """Fuse one located observation (:class:`~autopilot.perception.GateObservation`)
-        into gate ``i``; False when it is rejected as an outlier."""
+        into gate ``i``; True when the gate's centre moved (fused, or an outlier that
+        completed a re-acquisition), False for an outlier kept aside."""
         s = OBS_STD_M + OBS_STD_PER_M * o.range_m
         if self.observations[i] >= MIN_FOR_OUTLIER:
             own = 1.0 / np.sqrt(self._info[i])
