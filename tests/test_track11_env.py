@@ -181,6 +181,15 @@ def test_spawn_yaw_turns_training_starts_only():
         EnvConfig(spawn_yaw_deg=200.0)
 
 
+def _from_next_gate(env, moved):
+    """Drones ``moved`` relative to their next gate's centre: the offset, its component
+    along the flight direction (negative in front of the gate) and to the gate's right."""
+    g, nxt = env.geom, env.target[moved]
+    rel = env.pos[moved] - g.center[nxt]
+    return (rel, np.einsum("ij,ij->i", rel, g.normal[nxt]),
+            np.einsum("ij,ij->i", rel, g.right[nxt]))
+
+
 def test_approach_starts_lie_in_front_of_the_next_gate_facing_it():
     """With spawn_approach_deg the share of training starts asked for lies in front of the
     next gate (behind its plane, off its axis by at most the bound, 3 m to the range bound
@@ -200,9 +209,7 @@ def test_approach_starts_lie_in_front_of_the_next_gate_facing_it():
     assert 0.4 < moved.mean() < 0.6
     g = env.geom
     nxt = env.target[moved]
-    rel = env.pos[moved] - g.center[nxt]
-    s = np.einsum("ij,ij->i", rel, g.normal[nxt])  # along the flight direction
-    u = np.einsum("ij,ij->i", rel, g.right[nxt])
+    rel, s, u = _from_next_gate(env, moved)
     r = np.hypot(s, u)
     assert (s < 0).all() and (r >= APPROACH_MIN_M - 1e-9).all() and (r <= 10.0 + 1e-9).all()
     off = np.degrees(np.arctan2(np.abs(u), -s))
@@ -219,3 +226,28 @@ def test_approach_starts_lie_in_front_of_the_next_gate_facing_it():
     assert np.array_equal(test.pos, ref.pos) and np.array_equal(test.yaw, ref.yaw)
     with pytest.raises(EnvError, match="spawn_approach_deg"):
         EnvConfig(spawn_approach_deg=90.0)
+
+
+def test_early_approach_starts_begin_at_3_m_straight_ahead_and_grow():
+    """spawn_approach_early: from the very first reset the approach starts lie APPROACH_MIN_M
+    in front of the next gate on its axis (height aside), then spread with the ramp."""
+    from policy.track11.env import APPROACH_HEIGHT_M, APPROACH_MIN_M
+    course = load_course("track11-train")
+    cfg = EnvConfig(spawn_approach_deg=60.0, spawn_approach_early=True,
+                    spawn_yaw_ramp_steps=800)
+    env = Track11Env(course, cfg, 400, seed=5)
+    plain = Track11Env(course, EnvConfig(), 400, seed=5)
+    env.reset(start_gates=np.arange(400) % 11)
+    plain.reset(start_gates=np.arange(400) % 11)
+    moved = np.linalg.norm(env.pos - plain.pos, axis=1) > 1e-9
+    assert 0.4 < moved.mean() < 0.6
+    rel, s, u = _from_next_gate(env, moved)
+    assert np.allclose(s, -APPROACH_MIN_M) and np.allclose(u, 0.0, atol=1e-9)
+    assert (np.abs(rel[:, 2]) <= APPROACH_HEIGHT_M + 1e-9).all()
+    env.step(np.zeros(400, int))  # half way up the ramp
+    env.reset(start_gates=np.arange(400) % 11)
+    moved = np.linalg.norm(env.pos - plain.pos, axis=1) > 1e-9
+    _, s, u = _from_next_gate(env, moved)
+    r, off = np.hypot(s, u), np.degrees(np.arctan2(np.abs(u), -s))
+    assert r.max() > APPROACH_MIN_M + 1.0 and r.max() <= APPROACH_MIN_M + 0.5 * 9.0 + 1e-9
+    assert 20.0 < off.max() <= 30.0 + 1e-6

@@ -102,3 +102,20 @@ def test_keeper_adds_the_approach_tests_when_trained_with_approach_starts(tmp_pa
     assert "approach_traversal" in keeper.best
     assert all("approach_traversal" in r for r in keeper.rows)
     assert "approach_traversal" in (folder / "progress.csv").read_text()
+
+
+def test_state_rank_drawing_and_early_approach_travel_with_the_checkpoint(tmp_path, capsys):
+    save = tmp_path / "h.pt"
+    code = main(["train", "track11", "--algo", "ppo", "--reward", "crm", "--state", "mttm",
+                 "--state-rank", "height", "--state-draw", "quad", "--spawn-approach-deg", "45",
+                 "--spawn-approach-early", "true", "--total-timesteps", "64", "--num-envs",
+                 "2", "--num-steps", "32", "--update-epochs", "1", "--eval-every-steps", "32",
+                 "--out-dir", str(tmp_path), "--save", str(save)])
+    assert code == 0
+    cfg = load_policy(save).config
+    assert (cfg.state.method, cfg.state.rank, cfg.state.draw) == ("mttm", "height", "quad")
+    assert cfg.spawn_approach_early and cfg.spawn_approach_deg == 45.0
+    assert any(p.name.startswith("ppo_crm_mttm_height_quad__") for p in tmp_path.iterdir())
+    assert main(["train", "track11", "--algo", "ppo", "--state-rank", "width",
+                 "--total-timesteps", "64"]) == 2
+    assert "rank" in capsys.readouterr().err

@@ -43,6 +43,12 @@ class TaskArgs:
     """seed 004's reward method: rim, rcm or crm"""
     state: str = "mstm"
     """state image: mstm (largest detection) or mttm (two largest)"""
+    state_rank: str = "area"
+    """what 'largest' means: 'area' (the paper's) or 'height' (ours: the box height, which
+    an upright gate seen at an angle keeps)"""
+    state_draw: str = "box"
+    """what is drawn: 'box' (the paper's) or 'quad' (ours: the gate's four outer corners,
+    whose taper shows which way the gate faces)"""
     airframe: str = "camquad"
     """airframe (collision radius, camera mount)"""
     augment: str = "none"
@@ -61,6 +67,9 @@ class TaskArgs:
     """share of the training starts that are approach starts"""
     spawn_approach_max_m: float = 12.0
     """farthest an approach start lies from its gate, m"""
+    spawn_approach_early: bool = False
+    """approach starts from the first step, 3 m straight in front of the gate at first (ours,
+    against the hover trap); otherwise they begin with the turned starts' curriculum"""
     seed: int = 1
     """seed of torch, numpy and the environments (Table 1: 1)"""
     total_timesteps: int = 150_000
@@ -77,10 +86,12 @@ class TaskArgs:
 
 def env_config(a: TaskArgs) -> EnvConfig:
     return EnvConfig(airframe=a.airframe, reward=RewardSpec(method=a.reward),
-                     state=StateSpec(method=a.state), spawn_yaw_deg=a.spawn_yaw_deg,
+                     state=StateSpec(method=a.state, rank=a.state_rank, draw=a.state_draw),
+                     spawn_yaw_deg=a.spawn_yaw_deg,
                      spawn_approach_deg=a.spawn_approach_deg,
                      spawn_approach_prob=a.spawn_approach_prob,
-                     spawn_approach_max_m=a.spawn_approach_max_m)
+                     spawn_approach_max_m=a.spawn_approach_max_m,
+                     spawn_approach_early=a.spawn_approach_early)
 
 
 def training_courses(a: TaskArgs) -> list:
@@ -115,6 +126,8 @@ def make_network(algo: str, shape: tuple[int, int, int]) -> nn.Module:
 
 def run_dir(a: TaskArgs, algo: str) -> Path:
     aug = "" if a.augment == "none" else f"_{a.augment}"
+    aug += "" if a.state_rank == "area" else f"_{a.state_rank}"
+    aug += "" if a.state_draw == "box" else f"_{a.state_draw}"
     d = Path(a.out_dir) / f"{algo}_{a.reward}_{a.state}{aug}__{a.seed}__{int(time.time())}"
     d.mkdir(parents=True, exist_ok=True)
     return d

@@ -42,7 +42,7 @@ from autopilot.params import declarations
 from missions.course import Course
 from policy.env import geometry as geo
 from policy.track11.rewards import RewardSpec, crossing_reward, step_reward
-from policy.track11.state import StateSpec, detect_boxes, draw_state, outer_corners
+from policy.track11.state import StateSpec, detect_quads, draw_state, outer_corners
 from sitl.airframe import load_airframe
 from sitl.camera import CameraModel
 
@@ -120,6 +120,10 @@ class EnvConfig:
     spawn_approach_deg: float = 0.0
     spawn_approach_prob: float = 0.5
     spawn_approach_max_m: float = 12.0
+    # approach starts from the first step (ours): 3 m straight in front of the gate at first,
+    # the bounds growing over spawn_yaw_ramp_steps from step 0 instead of after
+    # spawn_yaw_start_steps; a start a random action flies through, against the hover trap
+    spawn_approach_early: bool = False
     reward: RewardSpec = field(default_factory=RewardSpec)
     state: StateSpec = field(default_factory=StateSpec)
 
@@ -230,8 +234,11 @@ class Track11Env:
         cfg = self.cfg
         if cfg.spawn_approach_deg <= 0.0 or self.mode != "train" or not len(idx):
             return
-        k = curriculum(self.env_steps, cfg.spawn_yaw_start_steps, cfg.spawn_yaw_ramp_steps)
-        if k <= 0.0:
+        start = 0 if cfg.spawn_approach_early else cfg.spawn_yaw_start_steps
+        if self.env_steps < start:
+            return
+        k = curriculum(self.env_steps, start, cfg.spawn_yaw_ramp_steps)
+        if k <= 0.0 and not cfg.spawn_approach_early:
             return
         pick = self.rng.random(len(idx)) < cfg.spawn_approach_prob
         idx, nxt = idx[pick], nxt[pick]
@@ -272,8 +279,8 @@ class Track11Env:
         return self.observe()
 
     def observe(self) -> np.ndarray:
-        boxes, area = detect_boxes(self.camera, self.corners, self.pos, self.yaw)
-        return draw_state(self.cfg.state, self.camera, boxes, area)
+        boxes, area, quads = detect_quads(self.camera, self.corners, self.pos, self.yaw)
+        return draw_state(self.cfg.state, self.camera, boxes, area, quads)
 
     # ----------------------------------------------------------------------- dynamics
     def _physics_step(self, cmd: np.ndarray, h: float) -> None:
