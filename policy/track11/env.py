@@ -234,11 +234,10 @@ class Track11Env:
         cfg = self.cfg
         if cfg.spawn_approach_deg <= 0.0 or self.mode != "train" or not len(idx):
             return
-        start = 0 if cfg.spawn_approach_early else cfg.spawn_yaw_start_steps
-        if self.env_steps < start:
-            return
-        k = curriculum(self.env_steps, start, cfg.spawn_yaw_ramp_steps)
-        if k <= 0.0 and not cfg.spawn_approach_early:
+        early = cfg.spawn_approach_early  # from step 0, at k = 0: 3 m straight ahead
+        k = curriculum(self.env_steps, 0 if early else cfg.spawn_yaw_start_steps,
+                       cfg.spawn_yaw_ramp_steps)
+        if k <= 0.0 and not early:
             return
         pick = self.rng.random(len(idx)) < cfg.spawn_approach_prob
         idx, nxt = idx[pick], nxt[pick]
