@@ -1,4 +1,6 @@
 """The track11 environment judges as the SITL's referee does (sitl/referee.py)."""
+import math
+
 import numpy as np
 import pytest
 
@@ -251,3 +253,64 @@ def test_early_approach_starts_begin_at_3_m_straight_ahead_and_grow():
     r, off = np.hypot(s, u), np.degrees(np.arctan2(np.abs(u), -s))
     assert r.max() > APPROACH_MIN_M + 1.0 and r.max() <= APPROACH_MIN_M + 0.5 * 9.0 + 1e-9
     assert 20.0 < off.max() <= 30.0 + 1e-6
+
+
+def _bearing(a, b) -> float:
+    return math.degrees(math.atan2(b.east_m - a.east_m, b.north_m - a.north_m))
+
+
+def test_random_loops_keep_the_course_gates_spacing_and_direction_and_vary_the_rest():
+    from policy.track11.augment import (LOOP_GAP_RANGE, LOOP_MIN_GAP_M, JitteredCourseEnv,
+                                        loop_courses, random_loop)
+    course = load_course("track11-train")
+    gaps = [math.dist((g.north_m, g.east_m), (h.north_m, h.east_m))
+            for g, h in zip(course.gates, course.gates[1:] + course.gates[:1])]
+    wrap = lambda a: (a + 180.0) % 360.0 - 180.0  # noqa: E731
+    offsets, kinks = [], 0
+    for seed in range(40):
+        loop = random_loop(course, seed)
+        assert loop == random_loop(course, seed) and loop != random_loop(course, seed + 1)
+        assert len(loop.gates) == len(course.gates)
+        g = loop.gates
+        nxt = g[1:] + g[:1]
+        for a, b, gap in zip(g, nxt, gaps, strict=True):
+            d = math.dist((a.north_m, a.east_m), (b.north_m, b.east_m))
+            # a chord of the arc its gap spans, the course's gap stretched or shrunk
+            assert LOOP_MIN_GAP_M <= d <= LOOP_GAP_RANGE[1] * gap + 1e-9
+            assert d >= 0.7 * LOOP_GAP_RANGE[0] * gap  # (a chord across a tight end)
+            assert (a.width_m, a.height_m) == (2.0, 2.0)
+            assert abs(a.down_m + 2.5) <= 0.5
+            offsets.append(abs(wrap(b.yaw_deg - _bearing(a, b))))
+        # every link's heading change (out of a gate, into the next) adds up to one
+        # clockwise turn, like the course's own
+        total = sum(wrap(_bearing(a, b) - a.yaw_deg) + wrap(b.yaw_deg - _bearing(a, b))
+                    for a, b in zip(g, nxt))
+        assert total == pytest.approx(360.0, abs=1e-6)
+        kinks += sum(wrap(_bearing(a, b) - a.yaw_deg) + wrap(b.yaw_deg - _bearing(a, b)) < 0
+                     for a, b in zip(g, nxt))
+        assert all(course.fence.contains(x.north_m, x.east_m, -x.down_m) for x in g)
+    # (track11-train itself meets its gates at most 24 deg off their axes and never turns left)
+    assert max(offsets) > 45.0 and kinks > 0
+    # at curriculum 0: a circle, gates along its tangents, heights unchanged
+    c0 = random_loop(course, 3, scale=0.0)
+    assert all(x.down_m == y.down_m for x, y in zip(c0.gates, course.gates))
+    links = [wrap(_bearing(a, b) - a.yaw_deg) for a, b in zip(c0.gates, c0.gates[1:])]
+    assert max(links) - min(links) < 8.0 and min(links) > 0
+    assert [c.name for c in loop_courses(course, 0.5, seed=2)][1:] == \
+        [f"track11-train-loop{2000 + k}" for k in (1, 2, 3)]
+    env = JitteredCourseEnv(course, EnvConfig(), 3, seed=4, every=5, start_steps=0,
+                            ramp_steps=1, variant="loops")
+    env.reset(seed=4)
+    names = set()
+    for _ in range(60):
+        obs, *_ = env.step(np.zeros(3, int))
+        names.add(env.env.course.name)
+    assert obs.shape == (3, 1, 24, 32)
+    assert any("-loop" in n for n in names) and "track11-train" in names
+    with pytest.raises(ValueError, match="variant"):
+        JitteredCourseEnv(course, EnvConfig(), 3, variant="spiral")
+    from dataclasses import replace
+    crowded = replace(course, gates=tuple(replace(g, north_m=0.3 * i, east_m=0.0)
+                                          for i, g in enumerate(course.gates)))
+    with pytest.raises(ValueError, match="track11-train: no random loop"):
+        random_loop(crowded, 1)

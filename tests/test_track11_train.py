@@ -119,3 +119,33 @@ def test_state_rank_drawing_and_early_approach_travel_with_the_checkpoint(tmp_pa
     assert main(["train", "track11", "--algo", "ppo", "--state-rank", "width",
                  "--total-timesteps", "64"]) == 2
     assert "rank" in capsys.readouterr().err
+
+
+def test_random_loop_training_selects_on_the_course_and_its_three_loops(tmp_path):
+    from policy.track11.augment import JitteredCourseEnv
+    from policy.track11.common import make_env, training_courses
+    args = ppo_discrete.Args(reward="crm", state="mttm", total_timesteps=64, num_envs=2,
+                             num_steps=32, update_epochs=1, eval_every_steps=32,
+                             out_dir=str(tmp_path), augment="loops")
+    names = [c.name for c in training_courses(args)]
+    assert names == ["track11-train"] + [f"track11-train-loop{1000 + k}" for k in (1, 2, 3)]
+    env = make_env(args, 2)
+    assert isinstance(env, JitteredCourseEnv) and env.variant == "loops"
+    _, keeper, folder, steps, _ = ppo_discrete.train(args)
+    # the periodic tests fly the course and the three loops; the test track is not among them
+    assert steps >= 64 and [c.name for c in keeper.courses] == names
+    assert keeper.best["traversal"] <= 4 * 121
+    assert "_loops_" in folder.name
+
+
+def test_committed_random_loop_weights_reproduce_their_report():
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    report = json.loads((root / "policy/weights/track11/ppo_crm_mttm_height_early_loops_seed1.json")
+                        .read_text())
+    pol = load_policy(root / report["checkpoint"])
+    assert pol.meta["task"]["augment"] == "loops"
+    for track, course in (("train", "track11-train"), ("test", "track11-test")):
+        res = run_tests(lambda o: pol.act(o, True), load_course(course), pol.config)
+        assert res["per_test"] == report[track]["per_test"]
+        assert res["traversal"] == report[track]["traversal"]

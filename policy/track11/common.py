@@ -54,7 +54,8 @@ class TaskArgs:
     augment: str = "none"
     """'none' (seed 004), 'mirror' (half the drones fly the mirrored course with jittered
     gate heights) or 'jitter' (a fresh variant of the course, every gate moved, turned and
-    raised at random, every rollout; policy/track11/augment.py)"""
+    raised at random, every rollout) or 'loops' (a fresh random loop of the course's gates
+    every rollout; policy/track11/augment.py)"""
     height_jitter_m: float = 0.5
     """gate height jitter of the mirrored or jittered courses, m"""
     spawn_yaw_deg: float = 0.0
@@ -99,21 +100,24 @@ def training_courses(a: TaskArgs) -> list:
     course = load_course(a.course)
     if a.augment == "none":
         return [course]
-    from policy.track11.augment import jitter_courses, mirrored
+    from policy.track11.augment import jitter_courses, loop_courses, mirrored
     if a.augment == "jitter":
         return jitter_courses(course, a.height_jitter_m, a.seed)
+    if a.augment == "loops":
+        return loop_courses(course, a.height_jitter_m, a.seed)
     if a.augment != "mirror":
-        raise EnvError(f"unknown augment {a.augment!r} (expected none, mirror or jitter)")
+        raise EnvError(f"unknown augment {a.augment!r} (expected none, mirror, jitter or "
+                       "loops)")
     return [course, mirrored(course, a.height_jitter_m, a.seed)]
 
 
 def make_env(a: TaskArgs, num_envs: int):
     """The training environment (a :class:`MultiCourseEnv` when augmented)."""
     courses = training_courses(a)
-    if a.augment == "jitter":
+    if a.augment in ("jitter", "loops"):
         from policy.track11.augment import JitteredCourseEnv
         return JitteredCourseEnv(courses[0], env_config(a), num_envs, seed=a.seed,
-                                 height_jitter_m=a.height_jitter_m)
+                                 height_jitter_m=a.height_jitter_m, variant=a.augment)
     if len(courses) == 1:
         return Track11Env(courses[0], env_config(a), num_envs, seed=a.seed)
     from policy.track11.augment import MultiCourseEnv
