@@ -85,6 +85,8 @@ def _bearing_deg(d_ne: np.ndarray) -> float:
 
 
 def _wrap_deg(a: float) -> float:
+    # missions.frames.wrap_pi in degrees, kept in degrees so the loops of the recorded runs
+    # come out bit for bit
     return (a + 180.0) % 360.0 - 180.0
 
 

@@ -53,11 +53,11 @@ class TaskArgs:
     """airframe (collision radius, camera mount)"""
     augment: str = "none"
     """'none' (seed 004), 'mirror' (half the drones fly the mirrored course with jittered
-    gate heights) or 'jitter' (a fresh variant of the course, every gate moved, turned and
+    gate heights), 'jitter' (a fresh variant of the course, every gate moved, turned and
     raised at random, every rollout) or 'loops' (a fresh random loop of the course's gates
     every rollout; policy/track11/augment.py)"""
     height_jitter_m: float = 0.5
-    """gate height jitter of the mirrored or jittered courses, m"""
+    """gate height jitter of the mirrored, jittered or random-loop courses, m"""
     spawn_yaw_deg: float = 0.0
     """training starts turned from the next gate by a uniform angle up to this, deg (ours;
     0: facing it, as the paper)"""
