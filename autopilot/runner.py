@@ -58,13 +58,14 @@ class InProcessRunner:
 
     def step(self) -> SensorCycle | None:
         """One lockstep exchange: sensors to the autopilot, its motors to the simulator.
-        Camera frames that are due are rendered first (as the SITL writes them before the
-        HIL_SENSOR of the same time), but only the streams the navigator looks at."""
+        Camera frames that are due are taken first (as the SITL writes them before the
+        HIL_SENSOR of the same time), but only the streams the navigator looks at, and each
+        is drawn only if the navigator reads it before the next one replaces it."""
         out = self.out
         if out.rgb_due or out.depth_due:
             for kind in self.autopilot.camera_kinds():
                 if (out.rgb_due if kind == "rgb" else out.depth_due):
-                    self.autopilot.camera_frames[kind] = self.sim.render(kind)
+                    self.autopilot.camera_frames[kind] = self.sim.render_later(kind)
                     if kind not in self.autopilot.camera_models:
                         self.autopilot.camera_models[kind] = self.sim.camera_model(kind)
         if self.wire:

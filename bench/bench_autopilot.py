@@ -1,6 +1,10 @@
 """Autopilot speed: the full socket loop, the in-process runner, and the per-cycle cost split.
 
-    .venv/bin/python -m bench.bench_autopilot [--sim-seconds 30]
+    .venv/bin/python -m bench.bench_autopilot [--sim-seconds 30] [--repeats 3]
+
+Each loop is flown ``--repeats`` times and every run's factor is printed with the median:
+the machines are shared and one run of a second or two moves by several per cent.
+Run it under ``taskset -c 1`` for the in-process figure on one core.
 
 1. Socket loop: ``mavrace-sitl`` and ``mavrace-autopilot --auto-race`` as two processes over
    TCP, flying circle8 (take-off, race, landing, then idle on the ground until the end).
@@ -11,6 +15,7 @@
 from __future__ import annotations
 
 import argparse
+import statistics
 import subprocess
 import sys
 import time
@@ -93,20 +98,29 @@ def in_process(sim_seconds: float) -> dict:
             "cycles": n, "split_us_per_cycle": split}
 
 
+def _factors(runs: list[dict]) -> str:
+    f = [r["real_time_factor"] for r in runs]
+    return f"median {statistics.median(f):.1f}x real time (runs: " + \
+        ", ".join(f"{x:.1f}" for x in f) + ")"
+
+
 def main() -> dict:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sim-seconds", type=float, default=30.0)
+    ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
-    ip = in_process(a.sim_seconds)
-    print(f"in-process runner: {ip['real_time_factor']:.1f}x real time "
-          f"({ip['sim_s']:.0f} s of sim in {ip['wall_s']:.2f} s)")
+    ips = [in_process(a.sim_seconds) for _ in range(max(a.repeats, 1))]
+    ip = ips[0]
+    print(f"in-process runner: {_factors(ips)}; {ip['sim_s']:.0f} s of sim in "
+          f"{ip['wall_s']:.2f} s")
     for k, v in sorted(ip["split_us_per_cycle"].items(), key=lambda kv: -kv[1]):
         print(f"  {k:<26} {v:7.1f} us per 250 Hz cycle")
-    so = socket_loop(a.sim_seconds)
-    print(f"socket loop (SITL process + autopilot process over TCP): "
-          f"{so['real_time_factor']:.1f}x real time ({so['wall_s']:.2f} s wall including "
-          f"{so['startup_s']:.2f} s of autopilot start-up)  [{so['autopilot_said']}]")
-    return {"in_process": ip, "socket": so}
+    sos = [socket_loop(a.sim_seconds) for _ in range(max(a.repeats, 1))]
+    so = sos[0]
+    print(f"socket loop (SITL process + autopilot process over TCP): {_factors(sos)}; "
+          f"{so['wall_s']:.2f} s wall including {so['startup_s']:.2f} s of autopilot "
+          f"start-up  [{so['autopilot_said']}]")
+    return {"in_process": ips, "socket": sos}
 
 
 if __name__ == "__main__":

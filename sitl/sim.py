@@ -160,15 +160,30 @@ class Simulation:
     def render(self, kind: str):
         """Render the forward ``rgb`` or ``depth`` camera at the current state."""
         from sitl import camera  # imported lazily: headless tests of physics skip OpenCV
+        img = self._renderer(kind).render(self.state.position_ned_m, self.state.quat_wxyz)
+        return camera.CameraFrame(self.time_us, kind, img.shape[1], img.shape[0], img)
+
+    def render_later(self, kind: str) -> "DeferredFrame":
+        """The frame :meth:`render` would give now, rendered only when its ``data`` is first
+        read (the in-process runner: a navigator running slower than the camera skips
+        frames, and those are never drawn). Same pixels: the pose and the moving drones are
+        kept as they are now."""
+        st = self.state
+        drones = self.world.drones.positions_ned_m.copy()
+        renderer = self._renderer(kind)
+        m = renderer.model
+        return DeferredFrame(self.time_us, kind, m.width_px, m.height_px,
+                             lambda: renderer.render(st.position_ned_m, st.quat_wxyz, drones))
+
+    def _renderer(self, kind: str):
+        from sitl import camera
         if kind == "rgb":
             if self._rgb is None:
                 self._rgb = camera.RgbRenderer(self.world, self._camera_model("rgb"))
-            img = self._rgb.render(self.state.position_ned_m, self.state.quat_wxyz)
-        else:
-            if self._depth is None:
-                self._depth = camera.DepthRenderer(self.world, self._camera_model("depth"))
-            img = self._depth.render(self.state.position_ned_m, self.state.quat_wxyz)
-        return camera.CameraFrame(self.time_us, kind, img.shape[1], img.shape[0], img)
+            return self._rgb
+        if self._depth is None:
+            self._depth = camera.DepthRenderer(self.world, self._camera_model("depth"))
+        return self._depth
 
     def camera_model(self, kind: str):
         """The ``rgb`` or ``depth`` camera's :class:`sitl.camera.CameraModel` (the airframe's
@@ -183,3 +198,20 @@ class Simulation:
                                       af.camera_pitch_deg)
         return camera.CameraModel(256, 144, 90.0, af.camera_position_frd_m, af.camera_pitch_deg,
                                   max_range_m=20.0)
+
+
+class DeferredFrame:
+    """A camera frame drawn on first use (:meth:`Simulation.render_later`): the attributes
+    of :class:`sitl.camera.CameraFrame`, with ``data`` rendered once when read."""
+    __slots__ = ("time_us", "kind", "width_px", "height_px", "_draw", "_data")
+
+    def __init__(self, time_us: int, kind: str, width_px: int, height_px: int, draw):
+        self.time_us, self.kind = time_us, kind
+        self.width_px, self.height_px = width_px, height_px
+        self._draw, self._data = draw, None
+
+    @property
+    def data(self):
+        if self._data is None:
+            self._data, self._draw = self._draw(), None
+        return self._data

@@ -149,9 +149,11 @@ class RandomDroneSwarm:
                 self.velocities_ned_mps[i] = v
                 self.positions_ned_m[i] = self.positions_ned_m[i] + v * dt_s
 
-    def spheres(self) -> list[Sphere]:
-        return [Sphere(self.positions_ned_m[i].copy(), self.spec.radius_m, DRONE,
-                       f"drone {i}") for i in range(self.spec.count)]
+    def spheres(self, positions_ned_m=None) -> list[Sphere]:
+        """The drones as spheres, where they are now or at ``positions_ned_m`` (N, 3)."""
+        pos = self.positions_ned_m if positions_ned_m is None else positions_ned_m
+        return [Sphere(pos[i].copy(), self.spec.radius_m, DRONE, f"drone {i}")
+                for i in range(self.spec.count)]
 
 
 class World:

@@ -174,7 +174,7 @@ def test_sky_and_ground_follow_the_colour_table_pixel_for_pixel():
         q = euler_to_quat(math.radians(roll), math.radians(pitch), 0.3)
         r_wc, _ = camera_pose(r.model, [0.0, 0.0, -2.0], q)
         img = r.render([0.0, 0.0, -2.0], q)
-        s = (r._unit_rays.astype(float) @ r_wc[2]).reshape(img.shape[:2])
+        s = np.einsum("khw,k->hw", r._ray_planes.astype(float), r_wc[2])
         idx = np.clip(np.floor(128.0 * (s + 1.0)), 0, 255).astype(int)
         expected = r._lut.reshape(256, 3)[idx]
         # float32 rays in the renderer: a pixel whose index sits on a bin edge may differ

@@ -15,14 +15,14 @@ from autopilot.control.airframes import airframe_params
 from autopilot.mission import RaceGate, race_mission_from_course
 from autopilot.navigator.gate_refiner import REACQUIRE_N, GateRefiner
 from autopilot.params import ParamStore
-from autopilot.perception import GateObservation, detect_gates, locate_gate
+from autopilot.perception import GateObservation, could_locate_near, detect_gates, locate_gate
 from autopilot.perception.gate_detector import diagonal_intersection, order_corners
 from autopilot.runner import fly_race
 from conftest import sitl_process
 from missions.course import load_course
 from missions.frames import euler_to_quat
 from sitl.airframe import load_airframe
-from sitl.camera import CameraFrame, RgbRenderer
+from sitl.camera import CameraFrame, RgbRenderer, camera_pose
 from sitl.sim import SimConfig, Simulation
 
 
@@ -95,6 +95,42 @@ def test_detector_locates_rendered_gates(godrones):
     assert np.median(errs[(2, 5)]) <= 0.12 and np.median(errs[(5, 8)]) <= 0.12
     assert np.median(errs[(8, 12)]) <= 0.2
     assert max(max(v) for v in errs.values()) <= 0.5
+
+
+def test_pnp_is_skipped_only_where_no_located_centre_could_qualify(godrones):
+    """``could_locate_near`` (the refiner's test before each PnP) says no only when the
+    located centre is in fact farther than the radius from the query point or beyond the
+    range: checked on every detection of 60 rendered views against query points on and
+    around the gates, and it does skip a good share of the PnP calls."""
+    course, cam, render = godrones
+    rng = np.random.default_rng(7)
+    skipped = total = 0
+    for k in range(60):
+        g = course.gates[k % len(course.gates)]
+        pos, q = _approach_pose(g, rng.uniform(2, 14), rng)
+        pose = camera_pose(cam, pos, q)
+        dets = [d for d in detect_gates(render.render(pos, q)) if d.complete]
+        points = [_centre(h) + rng.normal(0, 2.0, 3) for h in course.gates]
+        for d in dets:
+            o = locate_gate(d, cam, pos, q, g.width_m, g.height_m, g.thickness_m)
+            assert o is None or o.center_ned_m.tolist() == locate_gate(
+                d, cam, pos, q, g.width_m, g.height_m, g.thickness_m,
+                pose=pose).center_ned_m.tolist()
+            near = []
+            if o is not None and o.range_m <= 14.0:  # within the radius: never skipped
+                u = rng.normal(size=(8, 3))
+                near = [o.center_ned_m + 4.99 * v / np.linalg.norm(v) for v in u]
+            for p in near:
+                assert could_locate_near(d, cam, pose, p, 5.0, 14.0)
+            for p in points:
+                total += 1
+                if could_locate_near(d, cam, pose, p, 5.0, 14.0):
+                    continue
+                skipped += 1
+                assert o is None or (np.linalg.norm(o.center_ned_m - p) >= 5.0
+                                     or o.range_m > 14.0)
+    print(f"\nPnP skipped for {skipped} of {total} detection-point pairs")
+    assert total > 200 and skipped > 0.3 * total
 
 
 def test_locator_normal_points_along_the_flight_direction(godrones):

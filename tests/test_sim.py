@@ -301,3 +301,28 @@ def test_outputs_keep_their_field_types():
     assert st.velocity_ned_mps is st.velocity_ned_mps  # made once, then kept
     assert isinstance(st.time_us, int) and isinstance(st.on_ground, bool)
     assert isinstance(out.send_state, bool) and isinstance(out.rgb_due, bool)
+
+
+@pytest.mark.parametrize("kind", ["rgb", "depth"])
+def test_a_deferred_frame_has_the_pixels_of_its_own_time(kind):
+    """``render_later`` keeps the pose and the moving drones of its time: drawn after the
+    vehicle and the drones have moved on, it equals ``render`` called at that time."""
+    from missions.course import load_course
+    from sitl.camera import camera_pose
+    sim = Simulation(load_course("neighborhood").with_drones(2), load_airframe("camquad"),
+                     SimConfig(seed=4))
+    for _ in range(20):
+        sim.advance([0.9] * 4)  # climbing: the pose changes
+    now = sim.render(kind)
+    later = sim.render_later(kind)
+    st = sim.state
+    # the drones move on, one of them to 3 m in front of the camera as it was
+    r_wc, origin = camera_pose(sim.camera_model(kind), st.position_ned_m, st.quat_wxyz)
+    sim.world.drones.positions_ned_m[0] = origin + 3.0 * r_wc[:, 2]
+    assert not np.array_equal(sim._renderer(kind).render(st.position_ned_m, st.quat_wxyz),
+                              now.data)  # it would be seen
+    for _ in range(50):
+        sim.advance([0.9] * 4)
+    assert (later.time_us, later.kind, later.width_px, later.height_px) == (
+        now.time_us, now.kind, now.width_px, now.height_px)
+    assert np.array_equal(later.data, now.data) and later.data is later.data  # drawn once

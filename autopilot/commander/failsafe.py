@@ -204,23 +204,24 @@ class Failsafe:
         lost = age is not None and age > p[COM_DL_LOSS_T]
         self._check(now_us, _Source.DATALINK, lost, datalink_loss_options(p[NAV_DLL_ACT]),
                     enabled=p[NAV_DLL_ACT] != 0 and inp.user_mode is not FlightMode.AUTO_LAND,
-                    msgs=msgs, detail=f"no GCS heartbeat for {age or 0:.1f} s "
-                                      f"(COM_DL_LOSS_T {p[COM_DL_LOSS_T]:g} s)")
+                    msgs=msgs, detail=lambda: f"no GCS heartbeat for {age or 0:.1f} s "
+                                              f"(COM_DL_LOSS_T {p[COM_DL_LOSS_T]:g} s)")
         fence = inp.fence
         self._check(now_us, _Source.GEOFENCE, bool(fence and fence.breached),
                     geofence_options(p[GF_ACTION]), msgs=msgs,
-                    detail=fence.reason if fence is not None else "")
+                    detail=lambda: fence.reason if fence is not None else "")
         # Battery: the level only rises while armed (a sagging voltage recovering is no reason
         # to resume), each level is its own source as in PX4.
         self._battery = max(self._battery, battery_warning(inp.battery_remaining_frac, p))
         for level, src in _BATTERY_SOURCE.items():
             self._check(now_us, src, self._battery is level,
                         battery_options(p[COM_LOW_BAT_ACT], level), msgs=msgs,
-                        detail=self._battery_detail(level, inp.battery_remaining_frac))
+                        detail=lambda level=level: self._battery_detail(
+                            level, inp.battery_remaining_frac))
         fallback, cause, detail = self._mode_fallback(inp)
         self._check(now_us, _Source.MODE, fallback is not FailsafeAction.NONE,
-                    ActionOptions(fallback, takeover=Takeover.ALWAYS), msgs=msgs, detail=detail,
-                    cause=cause)
+                    ActionOptions(fallback, takeover=Takeover.ALWAYS), msgs=msgs,
+                    detail=lambda: detail, cause=cause)
 
     def _battery_detail(self, level: BatteryWarning, frac: float | None) -> str:
         pct = f"{frac * 100:.0f}%" if frac is not None else "unknown"
@@ -239,7 +240,9 @@ class Failsafe:
         steady cause and a detailed message."""
         A, mode = FailsafeAction, inp.user_mode
         lost = self._offboard_lost(inp)
-        caps = replace(inp.caps, offboard_signal=not lost)
+        caps = inp.caps
+        if caps.offboard_signal != (not lost):  # replace() costs more than the whole check
+            caps = replace(caps, offboard_signal=not lost)
         action = A.NONE
         if mode is FlightMode.OFFBOARD and lost:
             action = offboard_loss_action(self._params[COM_OBL_RC_ACT])
@@ -267,15 +270,18 @@ class Failsafe:
         return action, cause, detail
 
     def _check(self, now_us: int, src: _Source, condition: bool, options: ActionOptions, *,
-               msgs: list[StatusText], detail: str, enabled: bool = True,
+               msgs: list[StatusText], detail, enabled: bool = True,
                cause: str = "") -> None:
-        """PX4 ``checkFailsafe``: add or refresh the entry while the condition holds."""
+        """PX4 ``checkFailsafe``: add or refresh the entry while the condition holds.
+        ``detail()`` gives the text of the message sent when the condition starts (called
+        only then: formatting it every update cost more than the rest of the check)."""
         last = self._last_condition.get(src, False)
         self._last_condition[src] = condition
         if condition and not last:
             sev = Severity.WARNING if src is not _Source.BATTERY_EMERGENCY else Severity.CRITICAL
             head = src.value.capitalize() if src is not _Source.MODE else "Failsafe check"
-            msgs.append(status_text(now_us, sev, f"{head}: {detail}" if detail else head))
+            text = detail()
+            msgs.append(status_text(now_us, sev, f"{head}: {text}" if text else head))
         elif last and not condition and _CLEARED_TEXT.get(src):
             msgs.append(status_text(now_us, Severity.INFO, _CLEARED_TEXT[src]))
         if not enabled:

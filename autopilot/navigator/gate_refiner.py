@@ -27,7 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.mission import RaceGate
-from autopilot.perception import detect_gates, locate_gate
+from autopilot.perception import could_locate_near, detect_gates, locate_gate
+from sitl.camera import camera_pose
 
 ASSOC_RADIUS_M = 5.0  # the godrones map is off by up to 3.8 m
 MIN_RANGE_M, MAX_RANGE_M = 1.2, 14.0
@@ -85,6 +86,7 @@ class GateRefiner:
         far = min(max_range_m, MAX_RANGE_M)
         found = {}
         located: dict[tuple, object] = {}  # one PnP per detection and gate size
+        pose = camera_pose(camera, position_ned_m, quat_wxyz)
         for i in dict.fromkeys(targets):
             g = self.gates[i]
             best, best_d = None, ASSOC_RADIUS_M
@@ -93,8 +95,13 @@ class GateRefiner:
                     continue
                 key = (k, g.width_m, g.height_m)
                 if key not in located:
+                    # a detection that cannot be gate i's is not located for it (PnP is most
+                    # of the refiner's cost); another target may still locate it
+                    if not could_locate_near(d, camera, pose, self._centre[i], ASSOC_RADIUS_M,
+                                             far):
+                        continue
                     located[key] = locate_gate(d, camera, position_ned_m, quat_wxyz, g.width_m,
-                                               g.height_m, DEFAULT_BAR_M, t_us)
+                                               g.height_m, DEFAULT_BAR_M, t_us, pose)
                 o = located[key]
                 if o is None or not MIN_RANGE_M <= o.range_m <= far:
                     continue

@@ -5,6 +5,7 @@ on the RGB image; :mod:`.gate_locator` turns a detected quad into a gate centre 
 estimator's NED frame with the gate's known size (PnP) and the estimated camera pose.
 """
 from autopilot.perception.gate_detector import GateDetection, detect_gates
-from autopilot.perception.gate_locator import GateObservation, locate_gate
+from autopilot.perception.gate_locator import GateObservation, could_locate_near, locate_gate
 
-__all__ = ["GateDetection", "detect_gates", "GateObservation", "locate_gate"]
+__all__ = ["GateDetection", "detect_gates", "GateObservation", "could_locate_near",
+           "locate_gate"]
