@@ -9,7 +9,8 @@ Run it under ``taskset -c 1`` for the in-process figure on one core.
 1. Socket loop: ``mavrace-sitl`` and ``mavrace-autopilot --auto-race`` as two processes over
    TCP, flying circle8 (take-off, race, landing, then idle on the ground until the end).
 2. In-process runner: the same flight in one process (``autopilot.runner``).
-3. Per-cycle split of the in-process run: estimator, control cascade, commander+navigator,
+3. Per-cycle split of the in-process run: estimator, control cascade, commander+navigator
+   (which includes drawing the camera frames the navigator reads: the runner defers them),
    simulator, and the MAVLink encode/decode between them.
 """
 from __future__ import annotations
