@@ -4,7 +4,9 @@
 
 Each loop is flown ``--repeats`` times and every run's factor is printed with the median:
 the machines are shared and one run of a second or two moves by several per cent.
-Run it under ``taskset -c 1`` for the in-process figure on one core.
+Run it under ``taskset -c 1`` for the in-process figure on one core. The JSBSim step rate
+(:mod:`bench.bench_jsbsim`) is measured before and after, as a probe of the host's speed at
+the time: the same tree has given 6x and 30x on different days.
 
 1. Socket loop: ``mavrace-sitl`` and ``mavrace-autopilot --auto-race`` as two processes over
    TCP, flying circle8 (take-off, race, landing, then idle on the ground until the end).
@@ -110,6 +112,8 @@ def main() -> dict:
     ap.add_argument("--sim-seconds", type=float, default=30.0)
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
+    from bench.bench_jsbsim import run as jsbsim_rate
+    probe = [jsbsim_rate(50_000)["steps_per_s"]]
     ips = [in_process(a.sim_seconds) for _ in range(max(a.repeats, 1))]
     ip = ips[0]
     print(f"in-process runner: {_factors(ips)}; {ip['sim_s']:.0f} s of sim in "
@@ -121,7 +125,10 @@ def main() -> dict:
     print(f"socket loop (SITL process + autopilot process over TCP): {_factors(sos)}; "
           f"{so['wall_s']:.2f} s wall including {so['startup_s']:.2f} s of autopilot "
           f"start-up  [{so['autopilot_said']}]")
-    return {"in_process": ips, "socket": sos}
+    probe.append(jsbsim_rate(50_000)["steps_per_s"])
+    print(f"host probe: JSBSim racer5 {probe[0]:,.0f} steps/s before, {probe[1]:,.0f} after "
+          f"(the 2026-12-14 reference host: 264,900)")
+    return {"in_process": ips, "socket": sos, "jsbsim_steps_per_s": probe}
 
 
 if __name__ == "__main__":
