@@ -9,11 +9,15 @@ message, so the SITL applies the choice from the next output on, exactly as the 
 runner does (:mod:`autopilot.runner`), whatever the load on the machine.
 
 Frames travel on their own socket, and nothing orders them against the HIL_SENSOR of the
-same time. :meth:`CameraLink.frames_for` therefore knows from the SITL's schedule
-(:func:`sitl.sim.periodic_due`, with the rates of the description) which frames of the
-streams in force precede each HIL_SENSOR, waits for exactly those, and drops frames of
-streams not in force (the SITL renders every stream for a new reader until the flyer
-chooses).
+same time (the SITL sends the HIL_SENSOR first and renders the frame after it, while the
+flyer works on the cycle). :meth:`CameraLink.frames_for` therefore knows from the SITL's
+schedule (:func:`sitl.sim.periodic_due`, with the rates of the description) which frames of
+the streams in force belong to each HIL_SENSOR, and drops frames of streams not in force (the
+SITL renders every stream for a new reader until the flyer chooses). A due frame that has not
+arrived yet is either waited for there, or (``wait=False``) handed out as a
+:class:`PendingFrame` that waits only when its pixels are read: a navigator that looks at
+the camera every few cycles then never waits for the SITL's renderer, and the flight is the
+same.
 """
 from __future__ import annotations
 
@@ -54,6 +58,7 @@ class CameraLink:
         self._pending: tuple[str, ...] | None = None
         self._next_due = {k: [0] for k in self.periods_us}
         self._received: list[CameraFrame] = []
+        self._waiting: dict[tuple[str, int], PendingFrame] = {}  # handed out, not yet come
 
     def _read_hello(self, deadline: float) -> dict[str, CameraModel]:
         buf = b""
@@ -92,36 +97,69 @@ class CameraLink:
         self.requested = self._pending = kinds
         return kinds
 
-    def frames_for(self, time_us: int) -> list[CameraFrame]:
-        """The frames that precede the HIL_SENSOR stamped ``time_us`` (call once for every
-        HIL_SENSOR, from the first): those that have arrived, and any still due, waited for."""
+    def frames_for(self, time_us: int, wait: bool = True) -> list:
+        """The frames of the HIL_SENSOR stamped ``time_us`` and before (call once for every
+        HIL_SENSOR, from the first), oldest first: those that have arrived, and any still
+        due, waited for here or (``wait=False``) handed out as :class:`PendingFrame` objects."""
         if self._pending is not None:  # requested after the previous HIL_SENSOR: in force now
             self._in_force, self._pending = self._pending, None
         due = [k for k, nxt in self._next_due.items()
                if periodic_due(time_us, nxt, 0, self.periods_us[k]) and k in self._in_force]
-        frames = self._received + self.poll()
+        frames = self._sort(self._received + self.poll())
         self._received = []
-        deadline = None
-        while any(not any(f.kind == k and f.time_us == time_us for f in frames) for k in due):
-            if deadline is None:
-                deadline = time.monotonic() + FRAME_TIMEOUT_S
-            elif time.monotonic() > deadline:
-                raise CameraLinkError(f"camera stream {self.address}: frames {due} due at "
-                                      f"t={time_us} us did not come")
-            self.sock.setblocking(True)
-            self.sock.settimeout(0.5)
-            try:
-                chunk = self.sock.recv(1 << 20)
-            except TimeoutError:
-                chunk = None
-            finally:
-                self.sock.setblocking(False)
-            if chunk == b"":
-                raise CameraLinkError(f"camera stream {self.address}: closed")
-            if chunk:
-                frames += self._decode(chunk)
+        missing = [k for k in due if not any(f.kind == k and f.time_us == time_us
+                                             for f in frames)]
+        if wait:
+            deadline = time.monotonic() + FRAME_TIMEOUT_S
+            while missing:
+                frames += self._sort(self._recv_blocking(deadline, f"frames {due}", time_us))
+                missing = [k for k in due if not any(f.kind == k and f.time_us == time_us
+                                                     for f in frames)]
+        else:
+            for k in missing:
+                m = self.models[k]
+                p = self._waiting[(k, time_us)] = PendingFrame(self, time_us, k, m.width_px,
+                                                              m.height_px)
+                frames.append(p)
         self._received = [f for f in frames if f.time_us > time_us]
         return [f for f in frames if f.time_us <= time_us and f.kind in self._in_force]
+
+    def _sort(self, frames: list) -> list:
+        """Frames that a :class:`PendingFrame` waits for fill it and are not handed out
+        again; the others are returned."""
+        out = []
+        for f in frames:
+            p = self._waiting.pop((f.kind, f.time_us), None)
+            if p is None:
+                out.append(f)
+            else:
+                p._frame = f
+        return out
+
+    def _recv_blocking(self, deadline: float, what: str, time_us: int) -> list[CameraFrame]:
+        """Frames decoded from the next chunk, waiting up to ``deadline`` for it."""
+        if time.monotonic() > deadline:
+            raise CameraLinkError(f"camera stream {self.address}: {what} due at t={time_us} "
+                                  f"us did not come")
+        self.sock.setblocking(True)
+        self.sock.settimeout(0.5)
+        try:
+            chunk = self.sock.recv(1 << 20)
+        except TimeoutError:
+            chunk = None
+        finally:
+            self.sock.setblocking(False)
+        if chunk == b"":
+            raise CameraLinkError(f"camera stream {self.address}: closed")
+        return self._decode(chunk) if chunk else []
+
+    def _fetch(self, p: "PendingFrame") -> None:
+        """Read the stream until ``p``'s frame has come (frames of later times are kept for
+        :meth:`frames_for`)."""
+        deadline = time.monotonic() + FRAME_TIMEOUT_S
+        while p._frame is None:
+            self._received += self._sort(self._recv_blocking(
+                deadline, f"the {p.kind} frame", p.time_us))
 
     def _decode(self, chunk: bytes) -> list[CameraFrame]:
         try:
@@ -145,3 +183,21 @@ class CameraLink:
 
     def close(self) -> None:
         self.sock.close()
+
+
+class PendingFrame:
+    """A due frame that had not come when its HIL_SENSOR did: the attributes of
+    :class:`sitl.camera.CameraFrame`, ``data`` read from the stream when first used."""
+    __slots__ = ("_link", "time_us", "kind", "width_px", "height_px", "_frame")
+
+    def __init__(self, link: CameraLink, time_us: int, kind: str, width_px: int,
+                 height_px: int):
+        self._link, self.time_us, self.kind = link, time_us, kind
+        self.width_px, self.height_px = width_px, height_px
+        self._frame: CameraFrame | None = None
+
+    @property
+    def data(self):
+        if self._frame is None:
+            self._link._fetch(self)
+        return self._frame.data

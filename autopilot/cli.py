@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
             if cycle is None:
                 break
             if camera is not None:
-                for frame in camera.frames_for(cycle.time_us):
+                for frame in camera.frames_for(cycle.time_us, wait=False):
                     autopilot.camera_frames[frame.kind] = frame
             out = autopilot.step(cycle)
             if camera is not None:  # before the actuators: see autopilot/camlink.py

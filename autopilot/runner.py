@@ -58,9 +58,10 @@ class InProcessRunner:
 
     def step(self) -> SensorCycle | None:
         """One lockstep exchange: sensors to the autopilot, its motors to the simulator.
-        Camera frames that are due are taken first (as the SITL writes them before the
-        HIL_SENSOR of the same time), but only the streams the navigator looks at, and each
-        is drawn only if the navigator reads it before the next one replaces it."""
+        Camera frames that are due are taken first (the frames of the HIL_SENSOR of the
+        same time, as the socket path hands them out), but only the streams the navigator
+        looks at, and each is drawn only if the navigator reads it before the next one
+        replaces it."""
         out = self.out
         if out.rgb_due or out.depth_due:
             for kind in self.autopilot.camera_kinds():

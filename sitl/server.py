@@ -13,7 +13,8 @@ HIL_ACTUATOR_CONTROLS, so the loop runs as fast as both sides allow (``speed = 0
 ``speed = K`` the loop is paced so that sim time runs K times wall-clock. While no flyer is
 connected, sim time stands still; a flyer may disconnect and reconnect at any time.
 
-Camera frames stamped ``t`` are written before the HIL_SENSOR stamped ``t``. A camera reader
+Camera frames stamped ``t`` are rendered and written just after the HIL_SENSOR stamped ``t``
+(the flyer works on the cycle meanwhile), before the SITL reads the answer. A camera reader
 first receives one JSON line describing the streams (kinds, rates, sizes, field of view and
 mount); only while a reader is connected are frames rendered, and only those of the chosen
 streams (both until a choice). The flyer chooses in band: a NAMED_VALUE_INT ``CAM_STRM``
@@ -198,7 +199,12 @@ class SitlServer:
             self.camera_streams = kinds
 
     def _send_sensor(self, out) -> None:
+        """The output's HIL_SENSOR first, then its camera frames: the flyer works on the
+        cycle while they render (its camera link knows which frames each HIL_SENSOR has)."""
         self._pending_out = out
+        if self.flyer is not None and not self._safe_send(self.flyer, self.encoder.encode(out)):
+            log.info("flyer disconnected")
+            self._drop_flyer()
         if self.camera is not None:
             frames = []
             if out.rgb_due and "rgb" in self.camera_streams:
@@ -210,9 +216,6 @@ class SitlServer:
                 if not self._safe_send(self.camera, b"".join(encode_frame(f) for f in frames)):
                     self.camera.close()
                     self.camera = None
-        if self.flyer is not None and not self._safe_send(self.flyer, self.encoder.encode(out)):
-            log.info("flyer disconnected")
-            self._drop_flyer()
 
     def _await_actuators(self) -> list[float] | None:
         """Block until the flyer answers; None if it went away."""

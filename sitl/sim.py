@@ -63,7 +63,7 @@ class StepOutput:
 def periodic_due(now_us: int, next_us: list, i: int, period_us: int) -> bool:
     """Whether output ``i`` (state, rgb, depth) is due at ``now_us``; advances ``next_us[i]``.
     The rule every output time of the lockstep goes through, from time 0 on; a camera reader
-    that applies it to each HIL_SENSOR knows which frames precede it
+    that applies it to each HIL_SENSOR knows which frames belong to it
     (:mod:`autopilot.camlink`)."""
     if now_us < next_us[i]:
         return False

@@ -5,6 +5,7 @@ correcting a noisy map with its camera."""
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -261,6 +262,99 @@ def test_camera_link_gets_only_the_requested_stream_in_lockstep():
     assert 17 <= len(got) <= 19
     assert all(t_frame == t_cycle for _, t_frame, t_cycle in got)
     assert min(t for _, t, _ in got) > 50 * 4000
+
+
+def test_camera_link_hands_out_pending_frames_that_wait_only_when_read():
+    """``frames_for(wait=False)``: a due frame that has not come yet (the SITL renders it
+    after the HIL_SENSOR) is a PendingFrame with its time and size; reading its pixels waits
+    for it and gives exactly the frame the SITL rendered, and frames never read do not hold
+    the lockstep up (checked against the same simulation stepped in process)."""
+    from autopilot.camlink import PendingFrame
+    from autopilot.simlink import TcpSimLink
+    with sitl_process("--course", "circle8", "--seed", "2", "--duration", "3") as (_p, port):
+        cam = CameraLink("127.0.0.1", port + 40, 10.0)
+        link = TcpSimLink("127.0.0.1", port, 10.0)
+        got, pending, cycles = [], 0, 0
+        try:
+            while cycles < 120:
+                cycle = link.next_cycle()
+                if cycle is None:
+                    break
+                for f in cam.frames_for(cycle.time_us, wait=False):
+                    assert f.time_us == cycle.time_us and f.kind == "rgb"
+                    assert (f.width_px, f.height_px) == (320, 240)
+                    pending += isinstance(f, PendingFrame)
+                    if len(got) % 2 == 0:  # every other frame is read, the rest dropped
+                        got.append((cycle.time_us, f.data))
+                    else:
+                        got.append((cycle.time_us, None))
+                kinds = cam.request(("rgb",) if cycles >= 10 else ())
+                if kinds is not None:
+                    link.send_camera_request(cycle.time_us, kinds)
+                link.send_actuators(cycle.time_us, [0.0] * 4, False)
+                cycles += 1
+        finally:
+            link.close()
+            cam.close()
+    # whether a frame has come before its HIL_SENSOR is read depends on the machine's timing
+    print(f"\n{pending} of {len(got)} frames were still pending at their HIL_SENSOR")
+    assert cycles == 120 and 12 <= len(got) <= 14
+    sim = Simulation(load_course("circle8"), load_airframe("racer5"), SimConfig(seed=2))
+    read = dict(got)
+    checked = 0
+    while sim.time_us <= max(read):
+        if read.get(sim.time_us) is not None:
+            np.testing.assert_array_equal(read[sim.time_us], sim.render("rgb").data)
+            checked += 1
+        sim.advance([0.0] * 4)
+    assert checked == sum(d is not None for _, d in got) >= 6
+
+
+def test_pending_frame_waits_for_its_frame_and_is_not_handed_out_twice():
+    """A scripted camera stream on a real socket, so that frames come exactly when the test
+    says: a due frame not yet sent is a PendingFrame; a frame that comes during a later
+    ``frames_for`` fills it and is not returned again; reading a still pending frame waits
+    for it (later frames are kept for the next ``frames_for``)."""
+    import json
+    import socket
+    import threading
+    from autopilot.camlink import PendingFrame
+    from sitl.camera import encode_frame
+    srv = socket.create_server(("127.0.0.1", 0))
+    hello = {"streams": [{"kind": "rgb", "rate_hz": 250.0, "width_px": 8, "height_px": 6}]}
+    peer = {}
+
+    def accept():
+        peer["conn"] = srv.accept()[0]
+        peer["conn"].sendall((json.dumps(hello) + "\n").encode())
+    t = threading.Thread(target=accept)
+    t.start()
+
+    def frame(t_us, v):
+        return CameraFrame(t_us, "rgb", 8, 6, np.full((6, 8, 3), v, np.uint8))
+
+    def send(*frames):
+        peer["conn"].sendall(b"".join(encode_frame(f) for f in frames))
+
+    cam = CameraLink("127.0.0.1", srv.getsockname()[1], 5.0)
+    t.join()
+    try:
+        assert cam.request(("rgb",)) == ("rgb",)
+        (p0,) = cam.frames_for(0, wait=False)  # due at 0 (every 4 ms), nothing sent
+        assert isinstance(p0, PendingFrame) and (p0.time_us, p0.width_px) == (0, 8)
+        send(frame(0, 10))
+        time.sleep(0.05)
+        (p1,) = cam.frames_for(4000, wait=False)  # frame 0 came: it fills p0, not returned
+        assert isinstance(p1, PendingFrame) and p1.time_us == 4000
+        assert int(p0.data[0, 0, 0]) == 10
+        threading.Timer(0.1, send, (frame(4000, 20), frame(8000, 30))).start()
+        assert int(p1.data[0, 0, 0]) == 20  # waited for; frame 8000 kept
+        (f2,) = cam.frames_for(8000, wait=False)
+        assert not isinstance(f2, PendingFrame) and int(f2.data[0, 0, 0]) == 30
+    finally:
+        cam.close()
+        peer["conn"].close()
+        srv.close()
 
 
 # ----------------------------------------------------------------------- racer
