@@ -227,33 +227,42 @@ def test_refiner_recovers_from_bad_first_observations():
 
 
 # ----------------------------------------------------------------------- camera stream
+def _idle_lockstep(port: int, cam: CameraLink, n: int, rgb_from: int, on_cycle) -> int:
+    """Answer ``n`` HIL_SENSORs of a SITL with motors off, asking for the rgb stream from
+    cycle ``rgb_from`` on; ``on_cycle(time_us, None)`` takes the frames first. The cycles
+    answered."""
+    from autopilot.simlink import TcpSimLink
+    link = TcpSimLink("127.0.0.1", port, 10.0)
+    cycles = 0
+    try:
+        while cycles < n:
+            cycle = link.next_cycle()
+            if cycle is None:
+                break
+            on_cycle(cycle.time_us, None)
+            kinds = cam.request(("rgb",) if cycles >= rgb_from else ())
+            if kinds is not None:  # in band, before the actuators
+                link.send_camera_request(cycle.time_us, kinds)
+            link.send_actuators(cycle.time_us, [0.0] * 4, False)
+            cycles += 1
+    finally:
+        link.close()
+        cam.close()
+    return cycles
+
+
 def test_camera_link_gets_only_the_requested_stream_in_lockstep():
     """Against a real SITL: the description carries the camera model; nothing reaches the
     flyer before it asks; after it asks for rgb (in band, on the simulator link) every due
     rgb frame comes with its HIL_SENSOR and no depth frame comes at all."""
-    from autopilot.simlink import TcpSimLink
     with sitl_process("--course", "circle8", "--duration", "3") as (_proc, port):
         cam = CameraLink("127.0.0.1", port + 40, 10.0)
         assert cam.models["rgb"].width_px == 320 and cam.models["depth"].width_px == 256
         assert cam.models["rgb"].mount_pitch_deg == pytest.approx(
             load_airframe("racer5").camera_pitch_deg)
-        link = TcpSimLink("127.0.0.1", port, 10.0)
-        got, cycles = [], 0
-        try:
-            while cycles < 200:
-                cycle = link.next_cycle()
-                if cycle is None:
-                    break
-                frames = cam.frames_for(cycle.time_us)
-                got += [(f.kind, f.time_us, cycle.time_us) for f in frames]
-                kinds = cam.request(("rgb",) if cycles >= 50 else ())
-                if kinds is not None:  # in band, before the actuators
-                    link.send_camera_request(cycle.time_us, kinds)
-                link.send_actuators(cycle.time_us, [0.0] * 4, False)
-                cycles += 1
-        finally:
-            link.close()
-            cam.close()
+        got = []
+        cycles = _idle_lockstep(port, cam, 200, 50, lambda t, frames: got.extend(
+            (f.kind, f.time_us, t) for f in cam.frames_for(t)))
     assert cycles == 200
     kinds = {k for k, _, _ in got}
     assert kinds == {"rgb"}
@@ -270,32 +279,19 @@ def test_camera_link_hands_out_pending_frames_that_wait_only_when_read():
     for it and gives exactly the frame the SITL rendered, and frames never read do not hold
     the lockstep up (checked against the same simulation stepped in process)."""
     from autopilot.camlink import PendingFrame
-    from autopilot.simlink import TcpSimLink
     with sitl_process("--course", "circle8", "--seed", "2", "--duration", "3") as (_p, port):
         cam = CameraLink("127.0.0.1", port + 40, 10.0)
-        link = TcpSimLink("127.0.0.1", port, 10.0)
-        got, pending, cycles = [], 0, 0
-        try:
-            while cycles < 120:
-                cycle = link.next_cycle()
-                if cycle is None:
-                    break
-                for f in cam.frames_for(cycle.time_us, wait=False):
-                    assert f.time_us == cycle.time_us and f.kind == "rgb"
-                    assert (f.width_px, f.height_px) == (320, 240)
-                    pending += isinstance(f, PendingFrame)
-                    if len(got) % 2 == 0:  # every other frame is read, the rest dropped
-                        got.append((cycle.time_us, f.data))
-                    else:
-                        got.append((cycle.time_us, None))
-                kinds = cam.request(("rgb",) if cycles >= 10 else ())
-                if kinds is not None:
-                    link.send_camera_request(cycle.time_us, kinds)
-                link.send_actuators(cycle.time_us, [0.0] * 4, False)
-                cycles += 1
-        finally:
-            link.close()
-            cam.close()
+        got, pending = [], []
+
+        def take(t, _):
+            for f in cam.frames_for(t, wait=False):
+                assert f.time_us == t and f.kind == "rgb" and (f.width_px, f.height_px) == (
+                    320, 240)
+                pending.append(isinstance(f, PendingFrame))
+                # every other frame is read, the rest dropped
+                got.append((t, f.data if len(got) % 2 == 0 else None))
+        cycles = _idle_lockstep(port, cam, 120, 10, take)
+    pending = sum(pending)
     # whether a frame has come before its HIL_SENSOR is read depends on the machine's timing
     print(f"\n{pending} of {len(got)} frames were still pending at their HIL_SENSOR")
     assert cycles == 120 and 12 <= len(got) <= 14
