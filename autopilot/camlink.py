@@ -15,9 +15,9 @@ schedule (:func:`sitl.sim.periodic_due`, with the rates of the description) whic
 the streams in force belong to each HIL_SENSOR, and drops frames of streams not in force (the
 SITL renders every stream for a new reader until the flyer chooses). A due frame that has not
 arrived yet is either waited for there, or (``wait=False``) handed out as a
-:class:`PendingFrame` that waits only when its pixels are read: a navigator that looks at
-the camera every few cycles then never waits for the SITL's renderer, and the flight is the
-same.
+:class:`sitl.camera.DeferredFrame` that waits only when its pixels are read: a navigator
+that looks at the camera every few cycles then never waits for the SITL's renderer, and the
+flight is the same.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ import json
 import socket
 import time
 
-from sitl.camera import CameraFrame, CameraModel, FrameDecoder, FrameFormatError
+from sitl.camera import CameraFrame, CameraModel, DeferredFrame, FrameDecoder, FrameFormatError
 from sitl.sim import periodic_due
 
 RCVBUF_BYTES = 4 << 20  # a few RGB frames: the SITL never blocks on a full buffer
@@ -58,7 +58,7 @@ class CameraLink:
         self._pending: tuple[str, ...] | None = None
         self._next_due = {k: [0] for k in self.periods_us}
         self._received: list[CameraFrame] = []
-        self._waiting: dict[tuple[str, int], PendingFrame] = {}  # handed out, not yet come
+        self._waiting: dict[tuple[str, int], DeferredFrame] = {}  # handed out, not yet come
 
     def _read_hello(self, deadline: float) -> dict[str, CameraModel]:
         buf = b""
@@ -100,7 +100,7 @@ class CameraLink:
     def frames_for(self, time_us: int, wait: bool = True) -> list:
         """The frames of the HIL_SENSOR stamped ``time_us`` and before (call once for every
         HIL_SENSOR, from the first), oldest first: those that have arrived, and any still
-        due, waited for here or (``wait=False``) handed out as :class:`PendingFrame` objects."""
+        due, waited for here or (``wait=False``) handed out as deferred frames."""
         if self._pending is not None:  # requested after the previous HIL_SENSOR: in force now
             self._in_force, self._pending = self._pending, None
         due = [k for k, nxt in self._next_due.items()
@@ -117,15 +117,15 @@ class CameraLink:
                                                      for f in frames)]
         else:
             for k in missing:
-                m = self.models[k]
-                p = self._waiting[(k, time_us)] = PendingFrame(self, time_us, k, m.width_px,
-                                                              m.height_px)
+                m, key = self.models[k], (k, time_us)
+                p = self._waiting[key] = DeferredFrame(time_us, k, m.width_px, m.height_px,
+                                                       lambda key=key: self._fetch(key))
                 frames.append(p)
         self._received = [f for f in frames if f.time_us > time_us]
         return [f for f in frames if f.time_us <= time_us and f.kind in self._in_force]
 
     def _sort(self, frames: list) -> list:
-        """Frames that a :class:`PendingFrame` waits for fill it and are not handed out
+        """Frames that a handed-out deferred frame waits for fill it and are not handed out
         again; the others are returned."""
         out = []
         for f in frames:
@@ -133,7 +133,7 @@ class CameraLink:
             if p is None:
                 out.append(f)
             else:
-                p._frame = f
+                p.fill(f.data)
         return out
 
     def _recv_blocking(self, deadline: float, what: str, time_us: int) -> list[CameraFrame]:
@@ -153,13 +153,15 @@ class CameraLink:
             raise CameraLinkError(f"camera stream {self.address}: closed")
         return self._decode(chunk) if chunk else []
 
-    def _fetch(self, p: "PendingFrame") -> None:
-        """Read the stream until ``p``'s frame has come (frames of later times are kept for
-        :meth:`frames_for`)."""
+    def _fetch(self, key: tuple[str, int]):
+        """Read the stream until the handed-out frame ``(kind, time_us)`` has come, and give
+        its pixels (frames of later times are kept for :meth:`frames_for`)."""
+        p = self._waiting[key]
         deadline = time.monotonic() + FRAME_TIMEOUT_S
-        while p._frame is None:
+        while not p.ready:
             self._received += self._sort(self._recv_blocking(
-                deadline, f"the {p.kind} frame", p.time_us))
+                deadline, f"the {key[0]} frame", key[1]))
+        return p.data
 
     def _decode(self, chunk: bytes) -> list[CameraFrame]:
         try:
@@ -184,20 +186,3 @@ class CameraLink:
     def close(self) -> None:
         self.sock.close()
 
-
-class PendingFrame:
-    """A due frame that had not come when its HIL_SENSOR did: the attributes of
-    :class:`sitl.camera.CameraFrame`, ``data`` read from the stream when first used."""
-    __slots__ = ("_link", "time_us", "kind", "width_px", "height_px", "_frame")
-
-    def __init__(self, link: CameraLink, time_us: int, kind: str, width_px: int,
-                 height_px: int):
-        self._link, self.time_us, self.kind = link, time_us, kind
-        self.width_px, self.height_px = width_px, height_px
-        self._frame: CameraFrame | None = None
-
-    @property
-    def data(self):
-        if self._frame is None:
-            self._link._fetch(self)
-        return self._frame.data

@@ -622,6 +622,33 @@ class CameraFrame:
         return cls(int(time_us), kind, data.shape[1], data.shape[0], data)
 
 
+class DeferredFrame:
+    """A :class:`CameraFrame` whose pixels come later: ``time_us``, ``kind`` and the size at
+    once, ``data`` from ``load()`` when first read, or from :meth:`fill` if that came first.
+    The in-process runner draws frames this way only when a navigator reads them
+    (:meth:`sitl.sim.Simulation.render_later`); the autopilot's camera link hands out a frame
+    that has not arrived yet this way (:mod:`autopilot.camlink`)."""
+    __slots__ = ("time_us", "kind", "width_px", "height_px", "_load", "_data")
+
+    def __init__(self, time_us: int, kind: str, width_px: int, height_px: int, load):
+        self.time_us, self.kind = time_us, kind
+        self.width_px, self.height_px = width_px, height_px
+        self._load, self._data = load, None
+
+    @property
+    def ready(self) -> bool:
+        return self._data is not None
+
+    def fill(self, data: np.ndarray) -> None:
+        self._data, self._load = data, None
+
+    @property
+    def data(self) -> np.ndarray:
+        if self._data is None:
+            self.fill(self._load())
+        return self._data
+
+
 def _payload_len(kind_code: int, width: int, height: int) -> int:
     return width * height * (3 if kind_code == 1 else 4)
 

@@ -163,11 +163,12 @@ class Simulation:
         img = self._renderer(kind).render(self.state.position_ned_m, self.state.quat_wxyz)
         return camera.CameraFrame(self.time_us, kind, img.shape[1], img.shape[0], img)
 
-    def render_later(self, kind: str) -> "DeferredFrame":
+    def render_later(self, kind: str):
         """The frame :meth:`render` would give now, rendered only when its ``data`` is first
         read (the in-process runner: a navigator running slower than the camera skips
         frames, and those are never drawn). Same pixels: the pose and the moving drones are
         kept as they are now."""
+        from sitl.camera import DeferredFrame
         st = self.state
         drones = self.world.drones.positions_ned_m.copy()
         renderer = self._renderer(kind)
@@ -199,19 +200,3 @@ class Simulation:
         return camera.CameraModel(256, 144, 90.0, af.camera_position_frd_m, af.camera_pitch_deg,
                                   max_range_m=20.0)
 
-
-class DeferredFrame:
-    """A camera frame drawn on first use (:meth:`Simulation.render_later`): the attributes
-    of :class:`sitl.camera.CameraFrame`, with ``data`` rendered once when read."""
-    __slots__ = ("time_us", "kind", "width_px", "height_px", "_draw", "_data")
-
-    def __init__(self, time_us: int, kind: str, width_px: int, height_px: int, draw):
-        self.time_us, self.kind = time_us, kind
-        self.width_px, self.height_px = width_px, height_px
-        self._draw, self._data = draw, None
-
-    @property
-    def data(self):
-        if self._data is None:
-            self._data, self._draw = self._draw(), None
-        return self._data

@@ -275,10 +275,10 @@ def test_camera_link_gets_only_the_requested_stream_in_lockstep():
 
 def test_camera_link_hands_out_pending_frames_that_wait_only_when_read():
     """``frames_for(wait=False)``: a due frame that has not come yet (the SITL renders it
-    after the HIL_SENSOR) is a PendingFrame with its time and size; reading its pixels waits
+    after the HIL_SENSOR) is a DeferredFrame with its time and size; reading its pixels waits
     for it and gives exactly the frame the SITL rendered, and frames never read do not hold
     the lockstep up (checked against the same simulation stepped in process)."""
-    from autopilot.camlink import PendingFrame
+    from sitl.camera import DeferredFrame
     with sitl_process("--course", "circle8", "--seed", "2", "--duration", "3") as (_p, port):
         cam = CameraLink("127.0.0.1", port + 40, 10.0)
         got, pending = [], []
@@ -287,7 +287,7 @@ def test_camera_link_hands_out_pending_frames_that_wait_only_when_read():
             for f in cam.frames_for(t, wait=False):
                 assert f.time_us == t and f.kind == "rgb" and (f.width_px, f.height_px) == (
                     320, 240)
-                pending.append(isinstance(f, PendingFrame))
+                pending.append(isinstance(f, DeferredFrame))
                 # every other frame is read, the rest dropped
                 got.append((t, f.data if len(got) % 2 == 0 else None))
         cycles = _idle_lockstep(port, cam, 120, 10, take)
@@ -308,13 +308,13 @@ def test_camera_link_hands_out_pending_frames_that_wait_only_when_read():
 
 def test_pending_frame_waits_for_its_frame_and_is_not_handed_out_twice():
     """A scripted camera stream on a real socket, so that frames come exactly when the test
-    says: a due frame not yet sent is a PendingFrame; a frame that comes during a later
+    says: a due frame not yet sent is a DeferredFrame; a frame that comes during a later
     ``frames_for`` fills it and is not returned again; reading a still pending frame waits
     for it (later frames are kept for the next ``frames_for``)."""
     import json
     import socket
     import threading
-    from autopilot.camlink import PendingFrame
+    from sitl.camera import DeferredFrame
     from sitl.camera import encode_frame
     srv = socket.create_server(("127.0.0.1", 0))
     hello = {"streams": [{"kind": "rgb", "rate_hz": 250.0, "width_px": 8, "height_px": 6}]}
@@ -337,16 +337,16 @@ def test_pending_frame_waits_for_its_frame_and_is_not_handed_out_twice():
     try:
         assert cam.request(("rgb",)) == ("rgb",)
         (p0,) = cam.frames_for(0, wait=False)  # due at 0 (every 4 ms), nothing sent
-        assert isinstance(p0, PendingFrame) and (p0.time_us, p0.width_px) == (0, 8)
+        assert isinstance(p0, DeferredFrame) and (p0.time_us, p0.width_px) == (0, 8)
         send(frame(0, 10))
         time.sleep(0.05)
         (p1,) = cam.frames_for(4000, wait=False)  # frame 0 came: it fills p0, not returned
-        assert isinstance(p1, PendingFrame) and p1.time_us == 4000
+        assert isinstance(p1, DeferredFrame) and p1.time_us == 4000
         assert int(p0.data[0, 0, 0]) == 10
         threading.Timer(0.1, send, (frame(4000, 20), frame(8000, 30))).start()
         assert int(p1.data[0, 0, 0]) == 20  # waited for; frame 8000 kept
         (f2,) = cam.frames_for(8000, wait=False)
-        assert not isinstance(f2, PendingFrame) and int(f2.data[0, 0, 0]) == 30
+        assert not isinstance(f2, DeferredFrame) and int(f2.data[0, 0, 0]) == 30
     finally:
         cam.close()
         peer["conn"].close()
