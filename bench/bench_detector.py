@@ -9,10 +9,11 @@ the classical quad. Frames/s is the whole call as a navigator makes it (the CNN 
 default score threshold 0.3: resize, network, decoding, records) on one torch thread, frame
 after frame, by the wall clock and per second of the thread's own CPU time (what one core
 gives when other processes share it). "corner err" is the median distance of the four outer
-corners from the true ones, over complete gates matched at IoU >= 0.5. The CNN runs twice: with
-the network's own boxes and corners, and as deployed (``refine``: boxes snapped to the
-gate-colour pixels, soft-NMS, corners from the classical fit in each box,
-:mod:`autopilot.perception.cnn_detector`).
+corners from the true ones, over complete gates matched at IoU >= 0.5. The CNN runs three
+times: with the network's own boxes and corners; with its boxes snapped to the gate-colour
+pixels, soft-NMS and corners from the classical fit in each box (``refine``,
+:mod:`autopilot.perception.cnn_detector`); and as deployed, that refinement plus the
+checkpoint's box rescorer (:mod:`autopilot.perception.rescore`) where it has one.
 
     python -m bench.bench_detector [--data runs/gate_dataset/heldout.npz] [--frames 1500]
 """
@@ -111,16 +112,19 @@ def main(argv=None) -> int:
     n = min(a.frames, len(data["images"]))
     index = frame_index(data, n)
     cnn = CnnGateDetector(a.weights, refine=False)
-    cnn_refined = CnnGateDetector(a.weights, refine=True)
+    cnn_refined = CnnGateDetector(a.weights, refine=True, rescore=False)
+    cnn_deployed = CnnGateDetector(a.weights, refine=True)
     for _ in range(20):  # warm-up
         cnn.detect(data["images"][0])
     rows = [measure(f"CNN (GateNet, {a.weights.name}), network boxes and corners",
                     cnn_boxes(cnn), cnn.detect, data, index, n),
             measure("CNN, boxes snapped to the gate pixels, soft-NMS, corners by the "
-                    "classical fit (default)",
-                    cnn_boxes(cnn_refined), cnn_refined.detect, data, index, n),
-            measure("classical (HSV, contours, quad fit)", classical_boxes, detect_gates, data,
-                    index, n)]
+                    "classical fit", cnn_boxes(cnn_refined), cnn_refined.detect, data, index, n)]
+    if cnn_deployed.rescorer is not None:
+        rows.append(measure("CNN, the same, boxes rescored (default)",
+                            cnn_boxes(cnn_deployed), cnn_deployed.detect, data, index, n))
+    rows.append(measure("classical (HSV, contours, quad fit)", classical_boxes, detect_gates,
+                        data, index, n))
     load = os.getloadavg()[0]
     print(f"\n{n} held-out frames 320x240, {rows[0]['n_gt']} gates counted, one CPU thread, "
           f"load average {load:.1f} on {os.cpu_count()} cores\n")

@@ -247,7 +247,7 @@ def eval_ppo(argv: list[str]) -> int:
 
 USAGE = ("usage: mavrace train ppo --course FILE [...] | mavrace eval ppo --course FILE [...] | "
          "mavrace train|eval dqn --scenario 0|1|2 [...] | sysid [...] | "
-         "mavrace train detector --data DIR [...] | "
+         "mavrace train detector --data DIR [...] | mavrace train rescorer [--weights F] | "
          "mavrace train|eval track11 --algo dqn|a2c|ppo [...]")
 
 
@@ -287,6 +287,9 @@ def main(argv: list[str] | None = None) -> int:
         if argv[:2] == ["train", "detector"]:  # the CNN gate detector (policy/detector/)
             from policy.detector.train import main as train_detector
             return train_detector(argv[2:])
+        if argv[:2] == ["train", "rescorer"]:  # the detector's box rescorer (same folder)
+            from policy.detector.rescore import main as train_rescorer
+            return train_rescorer(argv[2:])
         if argv[:2] in (["train", "track11"], ["eval", "track11"]):  # seed 004 (track11/)
             from policy.track11.cli import eval_cmd, train_cmd
             return (train_cmd if argv[0] == "train" else eval_cmd)(argv[2:])

@@ -17,7 +17,16 @@ gate-colour pixels inside a window round it (:func:`snap_box`) where the two are
 of the box's size (at least 2 px); an edge of a hidden or clipped part keeps the network's
 guess. The snapped boxes then go through soft-NMS (:func:`policy.detector.model.soft_nms`),
 so a second box on one gate ranks low instead of counting as a gate (held-out, committed
-weights: mAP@0.5 0.917 -> 0.935, mAP@0.5:0.95 0.599 -> 0.699, ``bench/bench_detector.py``).
+weights: mAP@0.5 0.938 -> 0.946, mAP@0.5:0.95 0.653 -> 0.718; rescored below: 0.959 and
+0.771, ``bench/bench_detector.py``).
+
+Box rescoring (on by default, where the checkpoint holds a rescorer): a small perceptron
+trained on the detector's own output on rendered training frames
+(:mod:`autopilot.perception.rescore`, ``python -m policy.detector.rescore``) replaces each
+final box's score by the probability that it is a gate, from what the heat map cannot see:
+whether gate pixels line all four sides, whether the quad fit agrees, how it overlaps the
+frame's other boxes. It changes the ranking only, never the boxes; ``VIS_CNN_SCORE`` still
+thresholds the network's score, before it.
 
 Corner refinement (on by default): inside a window round each box, the classical quad fit
 is run; where it finds one gate whose outline agrees with the box (IoU >= 0.7, not touching
@@ -49,6 +58,7 @@ import numpy as np
 from autopilot.params import ParamStore, declare
 from autopilot.perception import gate_detector as classical
 from autopilot.perception.gate_detector import GateDetection
+from autopilot.perception.rescore import Rescorer, features
 
 DEFAULT_WEIGHTS = (Path(__file__).resolve().parents[2] / "policy" / "weights" / "detector"
                    / "gate_cnn.pt")
@@ -77,7 +87,8 @@ class DetectorError(RuntimeError):
 
 @dataclass(frozen=True, eq=False)
 class CnnGateDetection(GateDetection):
-    score: float = 1.0  # heat-map peak, 0..1 (refined: lowered by soft-NMS where it overlaps)
+    score: float = 1.0  # 0..1: the rescorer's probability, else the heat-map peak (lowered
+    # by soft-NMS where it overlaps)
     box_px: np.ndarray | None = None  # (4,) x0, y0, x1, y1 of the outer frame, image-clipped
 
 
@@ -91,9 +102,11 @@ class CnnGateDetector:
     """GateNet loaded once; ``detect(bgr)`` per frame (3-4 ms of one core, refinement included)."""
 
     def __init__(self, weights: str | Path | None = None, score_threshold: float = 0.3,
-                 refine: bool = True):
+                 refine: bool = True, rescore: bool = True):
         """``weights`` default: ``$VIS_CNN_WEIGHTS`` or ``policy/weights/detector/gate_cnn.pt``;
-        ``refine``: corners from the classical quad fit inside each box where it agrees."""
+        ``refine``: boxes snapped, corners from the classical quad fit inside each box where
+        it agrees; ``rescore`` (with ``refine``): the scores from the checkpoint's box
+        rescorer where it has one (:mod:`autopilot.perception.rescore`)."""
         import torch  # noqa: F401  (only CNN users pay for torch)
         from policy.detector.model import load_model
         path = Path(weights or os.environ.get("VIS_CNN_WEIGHTS") or DEFAULT_WEIGHTS)
@@ -104,6 +117,12 @@ class CnnGateDetector:
         self.path = path
         self.score_threshold = float(score_threshold)
         self.refine = bool(refine)
+        self.rescorer = None
+        if refine and rescore and self.meta.get("rescorer") is not None:
+            try:
+                self.rescorer = Rescorer(self.meta["rescorer"])
+            except ValueError as e:
+                raise DetectorError(f"CNN gate detector: {path}: {e}") from None
 
     def raw(self, bgr: np.ndarray, score_threshold: float | None = None,
             nms_iou: float = 0.5) -> dict:
@@ -130,7 +149,8 @@ class CnnGateDetector:
             boxes = np.array([snap_box(mask, b) for b in r["boxes"]])
             keep, scores = soft_nms(boxes, r["scores"], 0.5, SOFT_NMS_IOU)
             r = {"boxes": boxes[keep], "scores": scores, "corners": r["corners"][keep]}
-        for box, score, corners in zip(r["boxes"], r["scores"], r["corners"]):
+        parts = []
+        for box, corners in zip(r["boxes"], r["corners"]):
             complete = bool(box[0] >= BORDER_PX and box[1] >= BORDER_PX
                             and box[2] <= w - BORDER_PX and box[3] <= h - BORDER_PX)
             q, opening, fitted = order_corners(corners), None, False
@@ -138,6 +158,13 @@ class CnnGateDetector:
                 fit = refine_in_box(bgr, box)
                 if fit is not None:
                     q, opening, fitted = fit.corners_px, fit.opening_px, True
+            parts.append((q, complete, opening, fitted))
+        scores = r["scores"]
+        if self.rescorer is not None and parts:
+            scores = self.rescorer(features(mask, r["boxes"], scores,
+                                            np.array([p[3] for p in parts]),
+                                            np.array([p[1] for p in parts])))
+        for (q, complete, opening, fitted), box, score in zip(parts, r["boxes"], scores):
             out.append(CnnGateDetection(q, quad_area(q), complete, opening, corners_fit=fitted,
                                         score=float(score), box_px=box.copy()))
         out.sort(key=lambda d: -d.area_px)
