@@ -1,5 +1,6 @@
 """The genetic algorithm (policy/ga): the pure core, the parameter mapping, and a tiny tuning
-run on real in-process races with checkpoint and resume."""
+run on real in-process races with checkpoint and resume, and the same run on a local Ray
+instance against the process pool."""
 from __future__ import annotations
 
 import json
@@ -122,3 +123,17 @@ def test_mavrace_tune_forwards_to_the_ga():
     r = subprocess.run([sys.executable, "-m", "gcs.cli", "tune", "pso"],
                        cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "'ga'" in r.stderr
+
+
+def test_ray_and_the_process_pool_give_the_same_result():
+    """The same small GA, same seed, on a local Ray instance and on the process pool: the
+    same races in the same order, the same history and the same winner."""
+    base = dict(course="circle4", generations=2, max_evaluations=4, seeds_per_gene=1,
+                ga=GaConfig(population=2, parents=1, mutations=2))
+    pool = tune(TuneConfig(**base, workers=2))
+    ray_run = tune(TuneConfig(**base, backend="ray"))
+    strip = lambda h: [{k: v for k, v in r.items() if k != "wall_s"} for r in h]  # noqa: E731
+    assert ray_run["evaluations"] == pool["evaluations"] == 4
+    assert strip(ray_run["history"]) == strip(pool["history"])
+    assert ray_run["best_gene"] == pool["best_gene"]
+    assert ray_run["final_best_s"] == pool["final_best_s"]
