@@ -137,3 +137,22 @@ def test_ray_and_the_process_pool_give_the_same_result():
     assert strip(ray_run["history"]) == strip(pool["history"])
     assert ray_run["best_gene"] == pool["best_gene"]
     assert ray_run["final_best_s"] == pool["final_best_s"]
+
+
+def test_progress_bar_and_a_tiny_cli_run(tmp_path):
+    from policy.ga.cli import progress_bar
+    assert progress_bar(0, 2500, 0.0) == "[--------------------] 0/2500 races, 0.0 min"
+    assert progress_bar(1250, 2500, 600.0) == \
+        "[##########----------] 1250/2500 races, 10.0 min, ~10.0 min left"
+    assert progress_bar(2500, 2500, 1200.0).startswith("[" + "#" * 20 + "] 2500/2500")
+    report = tmp_path / "ga.json"
+    r = subprocess.run([sys.executable, "-m", "policy.ga.cli", "--course", "circle4",
+                        "--population", "2", "--parents", "1", "--generations", "2",
+                        "--max-evaluations", "4", "--seeds-per-gene", "1", "--json",
+                        str(report)], cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("gen ")]
+    assert len(lines) == 2 and "] 2/4 races" in lines[0] and "] 4/4 races" in lines[1]
+    out = json.loads(report.read_text())
+    assert {"initial_best_s", "final_best_s", "evaluations", "generations"} <= out.keys()
+    assert out["evaluations"] == 4 and out["generations"] == 2

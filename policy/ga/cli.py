@@ -67,6 +67,16 @@ def _fmt(v) -> str:
     return "-" if v is None else f"{v:.2f}"
 
 
+def progress_bar(done: int, total: int, elapsed_s: float, width: int = 20) -> str:
+    """``[#######-------------] 875/2500 races, 6.1 min, ~11.3 min left``: the race budget
+    spent, and the time left at the rate so far."""
+    frac = min(max(done / total, 0.0), 1.0) if total > 0 else 1.0
+    n = int(round(frac * width))
+    left = f", ~{elapsed_s * (total - done) / done / 60:.1f} min left" \
+        if 0 < done < total else ""
+    return f"[{'#' * n}{'-' * (width - n)}] {done}/{total} races, {elapsed_s / 60:.1f} min{left}"
+
+
 def validate(course: str, airframe: str, nav: int, params: dict, seeds: int,
              workers: int) -> dict:
     from autopilot.evaluate import run_one
@@ -124,8 +134,9 @@ def main(argv: list[str] | None = None) -> int:
             best = _fmt(row["best_s"] if row["best_s"] < 1000 else None)
             print(f"gen {row['generation']:4d}  best {best:>6} s  generation best "
                   f"{_fmt(row['gen_best_s'] if row['gen_best_s'] < 1000 else None):>6} s  "
-                  f"clean {row['clean']:2d}/{cfg.ga.population}  races "
-                  f"{row['evaluations']:5d}  {row['wall_s'] / 60:5.1f} min", flush=True)
+                  f"clean {row['clean']:2d}/{cfg.ga.population}  "
+                  + progress_bar(row["evaluations"], cfg.max_evaluations, row["wall_s"]),
+                  flush=True)
 
         report = tune(cfg, args.checkpoint, args.resume, on_generation=show)
     except (TuneError, ValueError) as e:
