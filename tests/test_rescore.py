@@ -85,7 +85,7 @@ def test_training_command_end_to_end(tmp_path):
     ds.save(held, ds.render_split("heldout", 6, seed_offset=77))
     assert rs.main(["--weights", str(w), "--frames", "24", "--seed-offset", "91",
                     "--epochs", "2", "--heldout", str(held)]) == 0
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not [p for p in tmp_path.iterdir() if "tmp" in p.name]  # renamed into place
     det = cd.CnnGateDetector(w)
     meta = det.meta["rescorer"]
     assert det.rescorer is not None and meta["frames"] == 24 and meta["seed_offset"] == 91

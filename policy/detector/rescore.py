@@ -15,7 +15,7 @@ itself; written to a temporary file and renamed, so a crash leaves the old file 
 from __future__ import annotations
 
 import argparse
-import os
+import io
 import sys
 import time
 from pathlib import Path
@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from autopilot.paramfile import atomic_write
 from autopilot.perception import cnn_detector as cd
 from autopilot.perception.gate_detector import gate_mask
 from autopilot.perception.rescore import N_FEATURES, Rescorer, features
@@ -99,7 +100,7 @@ def main(argv=None) -> int:
                                  description="Train the CNN gate detector's box rescorer.")
     ap.add_argument("--weights", type=Path, default=cd.DEFAULT_WEIGHTS)
     ap.add_argument("--save", type=Path, default=None, help="default: --weights")
-    ap.add_argument("--frames", type=int, default=6000, help="training frames rendered")
+    ap.add_argument("--frames", type=int, default=20000, help="training frames rendered")
     ap.add_argument("--seed-offset", type=int, default=7, help="their draw of the train split")
     ap.add_argument("--heldout", type=Path, default=Path("runs/gate_dataset/heldout.npz"))
     ap.add_argument("--seed", type=int, default=0)
@@ -139,10 +140,12 @@ def main(argv=None) -> int:
                 f"mAP@0.5:0.95 {hb.map50_95:.4f} -> {ha.map50_95:.4f}")
             meta["rescorer"]["heldout"] = {"map50": [hb.map50, ha.map50],
                                            "map50_95": [hb.map50_95, ha.map50_95]}
+        else:
+            log(f"no held-out split at {a.heldout}: held-out figures not measured")
         save = a.save or a.weights
-        tmp = save.with_name(save.name + ".tmp")
-        torch.save(dict(ckpt, meta=meta), tmp)  # the network as it was, its meta extended
-        os.replace(tmp, save)
+        buf = io.BytesIO()
+        torch.save(dict(ckpt, meta=meta), buf)  # the network as it was, its meta extended
+        atomic_write(save, buf.getvalue())
         log(f"saved {save}")
     except (cd.DetectorError, ds.DatasetError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
