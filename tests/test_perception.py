@@ -370,3 +370,37 @@ def test_waypoint_racer_flies_godrones_noisy_map_with_its_camera():
                                                       "collisions")})
     assert results[1]["completed"] and results[1]["collisions"] == 0
     assert not results[0]["completed"]
+
+
+def test_waypoint_racer_reads_at_most_race_cam_hz_frames(monkeypatch):
+    """The refinement reads (draws, searches, locates) at most RACE_CAM_HZ frames a second
+    of the race; the navigator ticks at 25 Hz, so 25 reads every tick and 12.5 every other
+    one. Frames it does not read are never drawn in process."""
+    course, frame = load_course("circle4"), load_airframe("racer5")
+    seen: list[int] = []
+    observe = GateRefiner.observe
+
+    def counting(self, rgb, *a, **k):
+        seen.append(int(rgb.time_us))
+        return observe(self, rgb, *a, **k)
+    monkeypatch.setattr(GateRefiner, "observe", counting)
+
+    def racing_7s(r) -> bool:  # the race itself starts 2 s after lift-off
+        start = r.sim.referee.start_us
+        return start is not None and r.sim.time_us - start > 7_000_000
+
+    rates = {}
+    for hz in (12.5, 25.0):
+        seen.clear()
+        params = ParamStore(airframe_params("racer5"))
+        params.set("RACE_CAM_HZ", hz)
+        fly_race(course, frame, seed=0, params=params, max_sim_s=30.0, runner_hook=racing_7s)
+        span_s = (seen[-1] - seen[0]) * 1e-6
+        assert span_s > 4.0, seen[:5]
+        rates[hz] = (len(seen) - 1) / span_s
+        gaps = np.diff(seen) * 1e-3
+        # frames come every 33.3 ms, looks on 40 ms ticks: the frame read can be one older
+        assert gaps.min() >= 1e3 / hz - 40.0, (hz, gaps.min())
+    print("\nframes read per second:", {k: round(v, 1) for k, v in rates.items()})
+    assert 11.5 <= rates[12.5] <= 13.0  # the ends of the span are frame times
+    assert 23.0 <= rates[25.0] <= 26.0

@@ -88,6 +88,11 @@ RACE_GATE_CAM = declare("RACE_GATE_CAM", 1, min=0, max=1, is_int=True,
                                     "(classical gate detector) when one is wired; 0: fly the "
                                     "map as given")
 
+RACE_CAM_HZ = declare("RACE_CAM_HZ", 12.5, unit="Hz", min=1.0, max=50.0,
+                      description="Most camera frames per second read for the gate "
+                                  "refinement (each one is drawn, searched for gates and "
+                                  "located by PnP; the map's centres need no more than this)")
+
 RACE_FF_LEAD = declare("RACE_FF_LEAD", 0.2, unit="s", min=0.0, max=0.5,
                        description="The centripetal acceleration fed forward is the path's "
                                    "this far ahead, for the lag of the attitude and rate loops")
@@ -209,7 +214,7 @@ class WaypointRacer(Navigator):
         if race is None or not race.gates:
             raise NavigatorError("the waypoint racer needs a race mission with gates")
         self._bind(race, ctx.params)
-        self._look(ctx, est)
+        self._look(now_us, ctx, est)
         if not (0 <= self._gate < self._n and 0 <= self._lap < self._laps):
             raise NavigatorError(f"progress (gate {self._gate}, lap {self._lap}) is outside "
                                  f"a race of {self._n} gates x {self._laps} laps")
@@ -232,6 +237,7 @@ class WaypointRacer(Navigator):
         self._finished = False
         self._reached: list[int] = []
         self._missed: list[int] = []
+        self._look_us: int | None = None  # when the refinement last read a frame
         self._follower: PathFollower | None = None
         self._plane_prev: float | None = None
         self._brake: PathFollower | None = None
@@ -352,13 +358,19 @@ class WaypointRacer(Navigator):
         """Gate ``i`` as flown: the map's, with its centre refined by the camera."""
         return self._refiner.gate(i) if self._refiner is not None else race.gates[i]
 
-    def _look(self, ctx: NavContext, est: VehicleEstimate) -> None:
-        """Refine the current and the next gate from the latest RGB frame; re-plan the
-        section from the current setpoint when the current gate moved."""
+    def _look(self, now_us: int, ctx: NavContext, est: VehicleEstimate) -> None:
+        """Refine the current and the next gate from the latest RGB frame, at most
+        ``RACE_CAM_HZ`` times a second; re-plan the section from the current setpoint when
+        the current gate moved."""
         frames, models = ctx.camera_frames, ctx.camera_models
         if (self._finished or not frames or not models or "rgb" not in frames
                 or "rgb" not in models or not int(ctx.params[RACE_GATE_CAM])):
             return
+        # 1 ms of slack: the navigator's ticks are whole cycles of the control loop
+        period_us = 1e6 / float(ctx.params[RACE_CAM_HZ]) - 1000.0
+        if self._look_us is not None and now_us - self._look_us < period_us:
+            return
+        self._look_us = int(now_us)
         targets = (self._gate, (self._gate + 1) % self._n)
         changed = self._refiner.observe(frames["rgb"], models["rgb"], est.position_ned_m,
                                         est.quat_wxyz, targets)
