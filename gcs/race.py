@@ -188,6 +188,12 @@ async def _fly(opts: RaceOptions, url: str, course: Course, nav_id: int | None,
                 pass
 
 
+async def fast_streams(v: Vehicle) -> None:
+    """FAST_STREAMS at FAST_RATE_HZ on this link."""
+    for msg_id in FAST_STREAMS:
+        await v.set_message_rate(msg_id, FAST_RATE_HZ)
+
+
 async def _default_rates(v: Vehicle) -> None:
     for msg_id in FAST_STREAMS:
         await v.set_message_rate(msg_id, 0.0, default=True)
@@ -197,8 +203,7 @@ async def _fly_connected(v: Vehicle, opts: RaceOptions, url: str, course: Course
                          nav_id: int | None, listener: RefereeListener,
                          display: ProgressDisplay, stack: Stack | None) -> dict:
     tel = v.telemetry
-    for msg_id in FAST_STREAMS:
-        await v.set_message_rate(msg_id, FAST_RATE_HZ)
+    await fast_streams(v)
     display.phase(f"connected to the vehicle at {url}")
     if await tel.armed():
         raise RaceError("the vehicle is already armed; land and disarm it first")
@@ -214,6 +219,10 @@ async def _fly_connected(v: Vehicle, opts: RaceOptions, url: str, course: Course
     display.phase("arming and taking off")
     if not armed:
         await v.command("arm", v.action.arm, keywords=("arm",))
+    # MAVSDK's action plugin, on its first use above, asks for EXTENDED_SYS_STATE at 1 Hz on
+    # this link and so undoes the fast rate: ask again (a lockstep race can be over within
+    # one wall-clock second, and the landed state seen here would still be the ground's)
+    await fast_streams(v)
     await v.command("takeoff", v.action.takeoff, keywords=("takeoff",))
     await until(tel.armed, 5.0, "the heartbeat to show the vehicle armed", period_s=0.01)
     await _wait_takeoff(v, 60.0, stack)
@@ -336,8 +345,9 @@ async def _land(v: Vehicle, timeout_s: float) -> None:
     tel = v.telemetry
     if not await tel.armed():
         return
-    if await tel.in_air():
-        await v.command("land", v.action.land, keywords=("land",))
+    # Armed: land, whatever the landed state last seen says (it can be a message old; on the
+    # ground AUTO.LAND is accepted too and ends disarmed)
+    await v.command("land", v.action.land, keywords=("land",))
 
     async def disarmed():
         return not await tel.armed()

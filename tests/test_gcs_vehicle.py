@@ -64,6 +64,16 @@ def _one_line_error(err: str) -> None:
     assert err.startswith("mavrace: ") and err.count("\n") == 1 and "Traceback" not in err, err
 
 
+def _events_tail(stack: Stack, n: int = 40) -> str:
+    """The autopilot's last mode, landed-state and failsafe events (its flight log's
+    events.csv), for a failure message: the log directory rotates away with pytest's."""
+    files = sorted(stack.config.log_dir.glob("autopilot/**/events.csv"))
+    if not files:
+        return f"\n(no events.csv under {stack.config.log_dir})"
+    lines = files[-1].read_text().splitlines()
+    return f"\nlast autopilot events ({files[-1]}):\n" + "\n".join(lines[-n:])
+
+
 def _with_vehicle(stack: Stack, fn, port: int | None = None):
     async def go():
         async with Vehicle(f"udpin://0.0.0.0:{port or stack.ports.gcs}", 10.0) as v:
@@ -233,6 +243,46 @@ def test_denied_arm_shows_the_autopilots_reason(vehicle, capsys):
     assert _with_vehicle(stack, _healthy)
 
 
+def test_race_asks_again_for_its_fast_landed_state_once_mavsdk_action_starts(vehicle):
+    """MAVSDK's action plugin, when it starts (at the race's arming), asks for
+    EXTENDED_SYS_STATE at 1 Hz on its link. A lockstep race can be over within that second,
+    and `mavrace race` then read the ground's landed state after the finish, did not send
+    the landing and timed out waiting for the disarm. The race asks for its fast rate again
+    after arming; this is that order, on a real link, with the messages counted."""
+    from gcs.race import FAST_RATE_HZ, fast_streams
+    stack, _ = vehicle
+
+    async def per_second(v, seconds: float) -> float:
+        gen = v.direct.subscribe_message("EXTENDED_SYS_STATE")
+        n = 0
+
+        async def count():
+            nonlocal n
+            async for _m in gen:
+                n += 1
+        try:
+            await asyncio.wait_for(count(), seconds)
+        except asyncio.TimeoutError:
+            pass
+        return n / seconds
+
+    async def go(v):
+        try:
+            await fast_streams(v)
+            await v.action.get_takeoff_altitude()  # the plugin starts
+            await asyncio.sleep(0.5)
+            after_action = await per_second(v, 2.0)
+            await fast_streams(v)
+            await asyncio.sleep(0.2)
+            return after_action, await per_second(v, 1.0)
+        finally:
+            await v.set_message_rate(245, 0.0, default=True)
+    after_action, asked_again = _with_vehicle(stack, go, stack.ports.api)
+    print(f"\nEXTENDED_SYS_STATE per second: {after_action:.1f} once MAVSDK's action plugin "
+          f"started, {asked_again:.1f} after asking again for {FAST_RATE_HZ:g} Hz")
+    assert asked_again >= 0.5 * FAST_RATE_HZ
+
+
 def test_race_on_running_stack_with_policy_set_in_flight(vehicle, capsys, tmp_path):
     """``mavrace race`` on the running vehicle (the verdict from the referee's events, the
     path from telemetry) while a second ``mavrace`` changes NAV_RACER mid-race: the
@@ -249,7 +299,7 @@ def test_race_on_running_stack_with_policy_set_in_flight(vehicle, capsys, tmp_pa
         reader.wait_for("gate 2 passed", 60)
         code, out, err = run(capsys, "policy", "set", "7", *link)
         assert code == 0 and "NAV_RACER 0 -> 7" in out, err
-        assert proc.wait(timeout=120) == 0, proc.stderr.read()
+        assert proc.wait(timeout=120) == 0, proc.stderr.read() + _events_tail(stack)
     finally:
         if proc.poll() is None:
             proc.kill()
