@@ -15,7 +15,8 @@ from autopilot.navigator import (REGISTRY, CruiseSpeed, Hold, Land, MissionRunne
                                  Navigator, NavigatorError, NavigatorRegistry,
                                  NavigatorSwitcher, NavProgress, ReturnToLaunch, RtlPhase,
                                  SectionParams, Takeoff, WaypointRacer)
-from autopilot.navigator.paths import PathFollower, SampledPath, speed_profile
+from autopilot.navigator.paths import (FENCE_MARGIN_M, PathFollower, SampledPath, ray_exit_m,
+                                       speed_profile, stopping_decel_mps2)
 from autopilot.navigator.switcher import blend_trajectory, smoothstep
 from autopilot.params import ParamStore
 from missions.course import Fence, load_course
@@ -533,6 +534,36 @@ def test_hold_brakes_then_holds_position_and_yaw():
     assert np.allclose(pm.p, [6.0, 0.0, -3.0], atol=0.1)  # v^2 / 2a = 6 m
     assert np.linalg.norm(pm.v) < 0.02 and task.arrived
     assert all(sp.yaw_rad == pytest.approx(0.3) for *_, sp in log)
+
+
+def test_ray_exit_and_stopping_deceleration():
+    square = ((-10.0, -10.0), (-10.0, 10.0), (10.0, 10.0), (10.0, -10.0))
+    assert ray_exit_m((0.0, 0.0), (1.0, 0.0), square) == pytest.approx(10.0)
+    assert ray_exit_m((5.0, 0.0), (-1.0, 0.0), square) == pytest.approx(15.0)
+    d = (math.sqrt(0.5), math.sqrt(0.5))
+    assert ray_exit_m((0.0, 0.0), d, square) == pytest.approx(10.0 * math.sqrt(2.0))
+    assert ray_exit_m((0.0, 0.0), (1.0, 0.0), ()) == math.inf
+    assert stopping_decel_mps2(10.0, 10.0, 3.0, 12.0) == pytest.approx(5.0)  # v^2 / 2d
+    assert stopping_decel_mps2(2.0, 10.0, 3.0, 12.0) == 3.0  # at least
+    assert stopping_decel_mps2(20.0, 5.0, 3.0, 12.0) == 12.0  # at most
+    assert stopping_decel_mps2(5.0, -1.0, 3.0, 12.0) == 12.0  # no room left
+
+
+@pytest.mark.parametrize("task_cls", [Hold, Land])
+def test_hold_and_land_entered_fast_toward_the_fence_stop_inside_it(task_cls):
+    """A race's finish hands Hold (mission complete) or Land (a ground station's landing) a
+    vehicle at speed; at MPC_ACC_HOR 3 m/s^2 it would stop 16.7 m on, 4.7 m beyond the
+    fence 12 m ahead. Both brake harder, to 1.5 m inside it; far from the fence, at 3."""
+    for edge_m, stop_m in ((12.0, 12.0 - FENCE_MARGIN_M), (50.0, 100.0 / 6.0)):
+        fence = Fence(((-50, -50), (-50, 50), (edge_m, 50), (edge_m, -50)), 0.0, 10.0)
+        ctx = context(Mission(), {"MPC_ACC_HOR": 3.0}, fence=fence)
+        pm = PointMass([0.0, 0.0, -3.0], v=(10.0, 0.0, 0.0))
+        task = task_cls()
+        log = run(task, pm, ctx, 15.0, until=lambda: task_cls is Land and task.done)
+        north = max(p[0] for _, p, _, _ in log)
+        assert north == pytest.approx(stop_m, abs=0.3), (task_cls.__name__, edge_m, north)
+        assert north < edge_m
+    assert task_cls is Hold or pm.p[2] == 0.0  # and Land then lands there
 
 
 def test_hold_reposition_flies_there_at_cruise_and_checks_the_fence():

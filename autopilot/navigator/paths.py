@@ -234,3 +234,55 @@ class PathFollower:
         acc = kvec * (self.ff_gain * speed * speed) + tan * a_tan
         return FollowOutput(s, path.point(s), tan * speed, acc, tan, speed,
                             path.length_m - s)
+
+
+# --------------------------------------------------------------------- stopping in a fence
+FENCE_MARGIN_M = 1.5  # a racer's stop after the finish ends this far inside the fence
+FENCE_BRAKE_MAX_MPS2 = 12.0  # 51 deg of tilt: the hardest stop asked for it
+
+
+def ray_exit_m(p_ne, dir_ne, polygon_ne) -> float:
+    """How far from ``p_ne`` along the horizontal direction ``dir_ne`` (unit) the ray
+    first crosses an edge of ``polygon_ne`` ((north, east) vertices); inf if it crosses none.
+    Edge ``a -> b`` is crossed where ``p + t d = a + u (b - a)``, ``t >= 0``, ``0 <= u <= 1``:
+    with ``w = a - p`` and ``x × y = x_n y_e - x_e y_n``, ``t = (w × e) / (d × e)`` and
+    ``u = (w × d) / (d × e)``."""
+    px, py = float(p_ne[0]), float(p_ne[1])
+    dx, dy = float(dir_ne[0]), float(dir_ne[1])
+    best = math.inf
+    n = len(polygon_ne)
+    for i in range(n):
+        ax, ay = polygon_ne[i]
+        bx, by = polygon_ne[(i + 1) % n]
+        ex, ey = bx - ax, by - ay
+        den = dx * ey - dy * ex
+        if abs(den) < 1e-12:  # parallel to the edge
+            continue
+        wx, wy = ax - px, ay - py
+        t = (wx * ey - wy * ex) / den
+        u = (wx * dy - wy * dx) / den
+        if t >= 0.0 and 0.0 <= u <= 1.0:
+            best = min(best, t)
+    return best
+
+
+def stopping_decel_mps2(speed_mps: float, room_m: float, at_least_mps2: float,
+                        at_most_mps2: float) -> float:
+    """The constant deceleration that stops from ``speed_mps`` within ``room_m``
+    (``v^2 / 2 d``), kept between ``at_least_mps2`` and ``at_most_mps2``."""
+    if room_m <= 0.0:
+        return at_most_mps2
+    return min(max(at_least_mps2, speed_mps * speed_mps / (2.0 * room_m)), at_most_mps2)
+
+
+def fence_braking_mps2(fence, p_ned_m, v_ned_mps, at_least_mps2: float) -> float:
+    """The braking that stops a vehicle at ``p`` moving at ``v`` (horizontally) at least
+    ``FENCE_MARGIN_M`` inside the inclusion ``fence`` (None: ``at_least_mps2``), at most
+    ``FENCE_BRAKE_MAX_MPS2``."""
+    vn, ve = float(v_ned_mps[0]), float(v_ned_mps[1])
+    speed = math.hypot(vn, ve)
+    if fence is None or speed < 0.1:
+        return at_least_mps2
+    room = ray_exit_m(p_ned_m, (vn / speed, ve / speed), fence.polygon_ne_m) - FENCE_MARGIN_M
+    return stopping_decel_mps2(speed, room, at_least_mps2, max(FENCE_BRAKE_MAX_MPS2,
+                                                                at_least_mps2))

@@ -42,7 +42,8 @@ from autopilot.control.position import MPC_XY_CRUISE  # declared by its other re
 from autopilot.messages import TrajectorySetpoint, VehicleEstimate
 from autopilot.mission import Waypoint
 from autopilot.navigator.base import NavContext, NavigatorError, NavProgress
-from autopilot.navigator.paths import FollowOutput, PathFollower, SampledPath
+from autopilot.navigator.paths import (FollowOutput, PathFollower, SampledPath,
+                                       fence_braking_mps2)
 from autopilot.params import ParamStore, declare
 from missions.course import Fence
 from missions.frames import quat_to_euler, wrap_pi
@@ -299,7 +300,9 @@ class Hold(Task):
         self._leg = None
         self._a = float(ctx.params[MPC_ACC_HOR])
         speed = float(np.linalg.norm(v))
-        if speed > _MOVING_MPS:  # brake along the velocity to the stopping point
+        if speed > _MOVING_MPS:  # brake along the velocity to the stopping point,
+            # harder where the fence is near ahead (a racer enters at its finish speed)
+            self._a = fence_braking_mps2(ctx.fence, p, v, self._a)
             self.target_ned_m = p + v * (speed / (2 * self._a))
             self._leg = _leg(p, self.target_ned_m, speed, self._a, v)
         self._v_max = max(speed, 0.1)
@@ -324,7 +327,9 @@ class Hold(Task):
 
 # --------------------------------------------------------------------------- land
 class Land(Task):
-    """Descend where the task started; slow final phase; ``done`` once touched down."""
+    """Descend where the task started; slow final phase; ``done`` once touched down.
+    Entered while moving (a race's finish), it first brakes along the horizontal velocity to
+    its stopping point, as Hold does (inside the fence), and descends there."""
     name = "land"
 
     def __init__(self):
@@ -345,6 +350,16 @@ class Land(Task):
         self._yaw = yaw_of(est)
         self._still_s = 0.0
         self._done = False
+        self._brake = None
+        v = np.asarray(est.velocity_ned_mps, float) * [1.0, 1.0, 0.0]
+        speed = float(np.linalg.norm(v))
+        if speed > _MOVING_MPS:
+            a = fence_braking_mps2(ctx.fence, p, v, float(ctx.params[MPC_ACC_HOR]))
+            stop = p + v * (speed / (2 * a))
+            leg = _leg(p, stop, speed, a, v)
+            if leg is not None:
+                self._brake = (leg, speed, a)
+                self._xy = stop[:2].copy()
 
     def descent_rate(self, altitude_m: float, params: ParamStore) -> float:
         """The target descent rate at a height above home (m/s, positive down)."""
@@ -354,6 +369,13 @@ class Land(Task):
 
     def _update(self, now_us, dt_s, est, ctx) -> TrajectorySetpoint:
         z = float(est.position_ned_m[2])
+        if self._brake is not None:
+            leg, v_max, a = self._brake
+            out = leg.update(np.asarray(est.position_ned_m, float), dt_s)
+            if out.remaining_m > 0.05 and out.speed_mps > 0.05:
+                return _setpoint(out, self._yaw, v_max, a)
+            self._brake = None  # stopped: descend from here
+            self._z_sp = z
         alt = _altitude_m(est, ctx)
         target = self.descent_rate(alt, ctx.params)
         step = VERTICAL_ACC_MPS2 * dt_s
