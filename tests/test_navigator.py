@@ -15,8 +15,9 @@ from autopilot.navigator import (REGISTRY, CruiseSpeed, Hold, Land, MissionRunne
                                  Navigator, NavigatorError, NavigatorRegistry,
                                  NavigatorSwitcher, NavProgress, ReturnToLaunch, RtlPhase,
                                  SectionParams, Takeoff, WaypointRacer)
-from autopilot.navigator.paths import (FENCE_MARGIN_M, PathFollower, SampledPath, ray_exit_m,
-                                       speed_profile, stopping_decel_mps2)
+from autopilot.navigator.paths import (FENCE_LAG_S, FENCE_MARGIN_M, PathFollower,
+                                       SampledPath, ray_exit_m, speed_profile,
+                                       stopping_decel_mps2)
 from autopilot.navigator.switcher import blend_trajectory, smoothstep
 from autopilot.params import ParamStore
 from missions.course import Fence, load_course
@@ -553,8 +554,10 @@ def test_ray_exit_and_stopping_deceleration():
 def test_hold_and_land_entered_fast_toward_the_fence_stop_inside_it(task_cls):
     """A race's finish hands Hold (mission complete) or Land (a ground station's landing) a
     vehicle at speed; at MPC_ACC_HOR 3 m/s^2 it would stop 16.7 m on, 4.7 m beyond the
-    fence 12 m ahead. Both brake harder, to 1.5 m inside it; far from the fence, at 3."""
-    for edge_m, stop_m in ((12.0, 12.0 - FENCE_MARGIN_M), (50.0, 100.0 / 6.0)):
+    fence 12 m ahead. Both brake harder, to stop 1.5 m inside it less 0.3 s of travel (the
+    cascade's lag); far from the fence, at 3."""
+    near = 12.0 - FENCE_MARGIN_M - 10.0 * FENCE_LAG_S
+    for edge_m, stop_m in ((12.0, near), (50.0, 100.0 / 6.0)):
         fence = Fence(((-50, -50), (-50, 50), (edge_m, 50), (edge_m, -50)), 0.0, 10.0)
         ctx = context(Mission(), {"MPC_ACC_HOR": 3.0}, fence=fence)
         pm = PointMass([0.0, 0.0, -3.0], v=(10.0, 0.0, 0.0))

@@ -238,6 +238,7 @@ class PathFollower:
 
 # --------------------------------------------------------------------- stopping in a fence
 FENCE_MARGIN_M = 1.5  # a racer's stop after the finish ends this far inside the fence
+FENCE_LAG_S = 0.3  # ... less the speed times this: the cascade takes ~0.3 s to tilt back
 FENCE_BRAKE_MAX_MPS2 = 12.0  # 51 deg of tilt: the hardest stop asked for it
 
 
@@ -278,11 +279,13 @@ def stopping_decel_mps2(speed_mps: float, room_m: float, at_least_mps2: float,
 def fence_braking_mps2(fence, p_ned_m, v_ned_mps, at_least_mps2: float) -> float:
     """The braking that stops a vehicle at ``p`` moving at ``v`` (horizontally) at least
     ``FENCE_MARGIN_M`` inside the inclusion ``fence`` (None: ``at_least_mps2``), at most
-    ``FENCE_BRAKE_MAX_MPS2``."""
+    ``FENCE_BRAKE_MAX_MPS2``. The room is counted from where the braking takes hold,
+    ``FENCE_LAG_S`` of travel on: the vehicle follows a braking profile that late."""
     vn, ve = float(v_ned_mps[0]), float(v_ned_mps[1])
     speed = math.hypot(vn, ve)
     if fence is None or speed < 0.1:
         return at_least_mps2
-    room = ray_exit_m(p_ned_m, (vn / speed, ve / speed), fence.polygon_ne_m) - FENCE_MARGIN_M
+    room = (ray_exit_m(p_ned_m, (vn / speed, ve / speed), fence.polygon_ne_m)
+            - FENCE_MARGIN_M - speed * FENCE_LAG_S)
     return stopping_decel_mps2(speed, room, at_least_mps2, max(FENCE_BRAKE_MAX_MPS2,
                                                                 at_least_mps2))

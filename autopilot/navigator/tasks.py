@@ -372,7 +372,10 @@ class Land(Task):
         if self._brake is not None:
             leg, v_max, a = self._brake
             out = leg.update(np.asarray(est.position_ned_m, float), dt_s)
-            if out.remaining_m > 0.05 and out.speed_mps > 0.05:
+            vn, ve = float(est.velocity_ned_mps[0]), float(est.velocity_ned_mps[1])
+            # until the vehicle itself has stopped (it follows the profile with a lag; the
+            # descent below accelerates at VERTICAL_ACC_MPS2 only)
+            if out.remaining_m > 0.05 or math.hypot(vn, ve) > _MOVING_MPS:
                 return _setpoint(out, self._yaw, v_max, a)
             self._brake = None  # stopped: descend from here
             self._z_sp = z
