@@ -123,6 +123,15 @@ def _leg(start, end, v_max: float, a_max: float, v: np.ndarray,
     return PathFollower(path, v_max, a_max, v_end, min(speed0, v_max))
 
 
+def _stopping_leg(p: np.ndarray, v: np.ndarray, ctx: NavContext):
+    """(stopping point, leg there or None, deceleration): braking along ``v`` at
+    MPC_ACC_HOR, or harder where the fence is near ahead (a racer's finish speed)."""
+    speed = float(np.linalg.norm(v))
+    a = fence_braking_mps2(ctx.fence, p, v, float(ctx.params[MPC_ACC_HOR]))
+    stop = p + v * (speed / (2 * a))
+    return stop, _leg(p, stop, speed, a, v), a
+
+
 def _hold_setpoint(p: np.ndarray, yaw_rad: float | None) -> TrajectorySetpoint:
     return TrajectorySetpoint(position_ned_m=np.array(p, float), velocity_ned_mps=np.zeros(3),
                               acceleration_ned_mps2=np.zeros(3), yaw_rad=yaw_rad)
@@ -300,11 +309,8 @@ class Hold(Task):
         self._leg = None
         self._a = float(ctx.params[MPC_ACC_HOR])
         speed = float(np.linalg.norm(v))
-        if speed > _MOVING_MPS:  # brake along the velocity to the stopping point,
-            # harder where the fence is near ahead (a racer enters at its finish speed)
-            self._a = fence_braking_mps2(ctx.fence, p, v, self._a)
-            self.target_ned_m = p + v * (speed / (2 * self._a))
-            self._leg = _leg(p, self.target_ned_m, speed, self._a, v)
+        if speed > _MOVING_MPS:  # brake along the velocity to the stopping point
+            self.target_ned_m, self._leg, self._a = _stopping_leg(p, v, ctx)
         self._v_max = max(speed, 0.1)
 
     def _update(self, now_us, dt_s, est, ctx) -> TrajectorySetpoint:
@@ -354,9 +360,7 @@ class Land(Task):
         v = np.asarray(est.velocity_ned_mps, float) * [1.0, 1.0, 0.0]
         speed = float(np.linalg.norm(v))
         if speed > _MOVING_MPS:
-            a = fence_braking_mps2(ctx.fence, p, v, float(ctx.params[MPC_ACC_HOR]))
-            stop = p + v * (speed / (2 * a))
-            leg = _leg(p, stop, speed, a, v)
+            stop, leg, a = _stopping_leg(p, v, ctx)
             if leg is not None:
                 self._brake = (leg, speed, a)
                 self._xy = stop[:2].copy()
