@@ -13,8 +13,10 @@ HIL_ACTUATOR_CONTROLS, so the loop runs as fast as both sides allow (``speed = 0
 ``speed = K`` the loop is paced so that sim time runs K times wall-clock. While no flyer is
 connected, sim time stands still; a flyer may disconnect and reconnect at any time.
 
-Camera frames stamped ``t`` are rendered and written just after the HIL_SENSOR stamped ``t``
-(the flyer works on the cycle meanwhile), before the SITL reads the answer. A camera reader
+Only the physics and the sensors stand between an actuator message and the next HIL_SENSOR:
+the referee judges that output after it is sent, while the flyer works on it (the referee only
+reads the state). Camera frames stamped ``t`` are rendered and written just after the
+HIL_SENSOR stamped ``t`` and its judging, before the SITL reads the answer. A camera reader
 first receives one JSON line describing the streams (kinds, rates, sizes, field of view and
 mount); only while a reader is connected are frames rendered, and only those of the chosen
 streams (both until a choice). The flyer chooses in band: a NAMED_VALUE_INT ``CAM_STRM``
@@ -111,7 +113,9 @@ class SitlServer:
             log.info("flyer connected")
             if self.camera is not None:  # a reader that chose its streams before the flyer
                 self._read_camera_requests()
-            self._send_sensor(self._pending_out or self.sim.first_output())
+            out = self._pending_out or self.sim.first_output()
+            self._send_sensor(out)
+            self._send_frames(out)
         elif lsock is self.cam_sock:
             if self.camera is not None:
                 self.camera.close()
@@ -199,12 +203,15 @@ class SitlServer:
             self.camera_streams = kinds
 
     def _send_sensor(self, out) -> None:
-        """The output's HIL_SENSOR first, then its camera frames: the flyer works on the
-        cycle while they render (its camera link knows which frames each HIL_SENSOR has)."""
+        """The output's sensor messages (HIL_SENSOR and those due with it)."""
         self._pending_out = out
         if self.flyer is not None and not self._safe_send(self.flyer, self.encoder.encode(out)):
             log.info("flyer disconnected")
             self._drop_flyer()
+
+    def _send_frames(self, out) -> None:
+        """The output's camera frames, after its HIL_SENSOR: the flyer works on the cycle
+        while they render (its camera link knows which frames each HIL_SENSOR has)."""
         if self.camera is not None:
             frames = []
             if out.rgb_due and "rgb" in self.camera_streams:
@@ -251,27 +258,30 @@ class SitlServer:
             cmd = self._await_actuators()
             if cmd is None:
                 continue
-            if self.camera is not None:
-                self._read_camera_requests()
-            out = self.sim.advance(cmd)
+            out = self.sim.advance_unjudged(cmd)
             self.exchanges += 1
-            self._report_bad_input()
-            for ev in out.events:
-                d = ev.to_json_dict()
-                self._broadcast(d)
-                if d.get("event") == "finished":
-                    finished = True
-            self._log_truth(out)
             if self.cfg.speed > 0:
                 ahead = (self.sim.time_us - sim0) / 1e6 / self.cfg.speed - (time.monotonic()
                                                                            - wall0)
                 if ahead > 0:
                     time.sleep(ahead)
-            if (self.cfg.duration_s is not None
-                    and self.sim.time_us >= self.cfg.duration_s * 1e6) or \
-                    (finished and self.cfg.exit_on_finish):
+            last = self.cfg.duration_s is not None and \
+                self.sim.time_us >= self.cfg.duration_s * 1e6
+            if not last:  # the HIL_SENSOR first: the flyer works on it meanwhile
+                self._send_sensor(out)
+            for ev in self.sim.judge(out):
+                d = ev.to_json_dict()
+                self._broadcast(d)
+                if d.get("event") == "finished":
+                    finished = True
+            self._report_bad_input()
+            self._log_truth(out)
+            if self.camera is not None:
+                self._read_camera_requests()
+            if not last:
+                self._send_frames(out)
+            if last or (finished and self.cfg.exit_on_finish):
                 break
-            self._send_sensor(out)
         return self.finish()
 
     def _report_bad_input(self) -> None:

@@ -131,6 +131,15 @@ class Simulation:
 
     def advance(self, motor_cmd) -> StepOutput:
         """Apply ``motor_cmd`` (per motor, [0, 1]) and advance one IMU period."""
+        out = self.advance_unjudged(motor_cmd)
+        self.judge(out)
+        return out
+
+    def advance_unjudged(self, motor_cmd) -> StepOutput:
+        """:meth:`advance` without the referee: the physics, the world and the sensors, with
+        ``events`` left empty until :meth:`judge`. The SITL server sends the HIL_SENSOR in
+        between, so the flyer works on it while the referee judges; the referee reads the
+        state and never acts on the physics, so the flight is the same."""
         vehicle = self.vehicle
         vehicle.set_motors(self.sanitize_motors(motor_cmd))
         vehicle.step_each(self.steps_per_imu)
@@ -143,10 +152,17 @@ class Simulation:
         self.world.step(self._imu_dt_s)
         # The referee judges at the IMU rate on the swept segment since its last update: at
         # 20 m/s that is 8 cm, far less than a collision sphere's diameter.
-        st = self.state = vehicle.state_from(v)
+        self.state = vehicle.state_from(v)
+        return self._output([])
+
+    def judge(self, out: StepOutput) -> list:
+        """The referee's events at ``out``'s time (from :meth:`advance_unjudged`, once),
+        also appended to ``out.events``."""
+        st = out.state
         events = self.referee.judge(st.time_us, st._position_ned_m, st._velocity_ned_mps,
                                     st.on_ground)
-        return self._output(events)
+        out.events.extend(events)
+        return events
 
     def _output(self, events: list) -> StepOutput:
         now = self.vehicle.time_us

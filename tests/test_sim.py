@@ -284,6 +284,26 @@ def test_advance_state_is_the_vehicles_own_state():
         assert out.time_us == sm.time_us
 
 
+def test_judging_after_the_sensors_gives_the_same_flight_and_the_same_events():
+    """The SITL server sends each HIL_SENSOR before the referee judges it
+    (advance_unjudged, then judge): the states, the sensor samples and the referee's events
+    are those of advance(), bit for bit."""
+    a, b = sim(seed=4, wind=GUSTS), sim(seed=4, wind=GUSTS)
+    events_a, events_b = [], []
+    for k in range(500):
+        out_a = a.advance(commands(k))
+        out_b = b.advance_unjudged(commands(k))
+        assert out_b.events == []
+        assert b.judge(out_b) == out_b.events
+        assert out_a.state.position_ned_m.tobytes() == out_b.state.position_ned_m.tobytes()
+        assert out_a.sensors["imu"][0].accel_frd_mps2.tobytes() == \
+            out_b.sensors["imu"][0].accel_frd_mps2.tobytes()
+        events_a += [e.to_json_dict() for e in out_a.events]
+        events_b += [e.to_json_dict() for e in out_b.events]
+    assert events_a == events_b and [e["event"] for e in events_a] == ["race_start"]
+    assert a.referee.result().to_json_dict() == b.referee.result().to_json_dict()
+
+
 def test_time_advances_by_whole_rounded_physics_steps():
     # 600 Hz: each 1666.67 us step counts 1667 us, as when each was stepped on its own.
     sm = sim(physics_hz=600.0, sensors=SensorConfig.from_mapping({"imu_hz": 300}))
