@@ -103,8 +103,17 @@ class CameraLink:
         due, waited for here or (``wait=False``) handed out as deferred frames."""
         if self._pending is not None:  # requested after the previous HIL_SENSOR: in force now
             self._in_force, self._pending = self._pending, None
-        due = [k for k, nxt in self._next_due.items()
-               if periodic_due(time_us, nxt, 0, self.periods_us[k]) and k in self._in_force]
+        due, any_due = [], False
+        for k, nxt in self._next_due.items():
+            if periodic_due(time_us, nxt, 0, self.periods_us[k]):
+                any_due = True
+                if k in self._in_force:
+                    due.append(k)
+        if not any_due and not self._received:
+            # The SITL writes frames only at times a stream is due, and every frame of an
+            # earlier time was handed out then (or deferred: reading it reads the stream), so
+            # nothing can be owed now: no read of the socket, most cycles of the lockstep.
+            return []
         frames = self._sort(self._received + self.poll())
         self._received = []
         missing = [k for k in due if not any(f.kind == k and f.time_us == time_us

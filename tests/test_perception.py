@@ -260,10 +260,16 @@ def test_camera_link_gets_only_the_requested_stream_in_lockstep():
         assert cam.models["rgb"].width_px == 320 and cam.models["depth"].width_px == 256
         assert cam.models["rgb"].mount_pitch_deg == pytest.approx(
             load_airframe("racer5").camera_pitch_deg)
-        got = []
+        got, polls = [], []
+        poll = cam.poll
+        cam.poll = lambda: (polls.append(1), poll())[1]
         cycles = _idle_lockstep(port, cam, 200, 50, lambda t, frames: got.extend(
             (f.kind, f.time_us, t) for f in cam.frames_for(t)))
     assert cycles == 200
+    # the socket is read only at the times a stream is due (rgb 30 Hz, depth 15 Hz, both
+    # from time 0: 24 and 12 times in 0.8 s, many on the same cycle), not on every HIL_SENSOR
+    print(f"\ncamera socket read on {len(polls)} of {cycles} cycles")
+    assert 24 <= len(polls) <= 36, len(polls)
     kinds = {k for k, _, _ in got}
     assert kinds == {"rgb"}
     # 150 cycles of 4 ms after the request at 30 Hz: 17-18 frames, each stamped with the
@@ -374,8 +380,9 @@ def test_waypoint_racer_flies_godrones_noisy_map_with_its_camera():
 
 def test_waypoint_racer_reads_at_most_race_cam_hz_frames(monkeypatch):
     """The refinement reads (draws, searches, locates) at most RACE_CAM_HZ frames a second
-    of the race; the navigator ticks at 25 Hz, so 25 reads every tick and 12.5 every other
-    one. Frames it does not read are never drawn in process."""
+    of the race; the navigator ticks at 25 Hz, so 25 reads every tick, 12.5 every other one
+    and 6.25 (the default) every fourth. Frames it does not read are never drawn in
+    process."""
     course, frame = load_course("circle4"), load_airframe("racer5")
     seen: list[int] = []
     observe = GateRefiner.observe
@@ -390,7 +397,7 @@ def test_waypoint_racer_reads_at_most_race_cam_hz_frames(monkeypatch):
         return start is not None and r.sim.time_us - start > 7_000_000
 
     rates = {}
-    for hz in (12.5, 25.0):
+    for hz in (6.25, 12.5, 25.0):
         seen.clear()
         params = ParamStore(airframe_params("racer5"))
         params.set("RACE_CAM_HZ", hz)
@@ -402,5 +409,6 @@ def test_waypoint_racer_reads_at_most_race_cam_hz_frames(monkeypatch):
         # frames come every 33.3 ms, looks on 40 ms ticks: the frame read can be one older
         assert gaps.min() >= 1e3 / hz - 40.0, (hz, gaps.min())
     print("\nframes read per second:", {k: round(v, 1) for k, v in rates.items()})
-    assert 11.5 <= rates[12.5] <= 13.0  # the ends of the span are frame times
+    assert 5.8 <= rates[6.25] <= 6.6  # the ends of the span are frame times
+    assert 11.5 <= rates[12.5] <= 13.0
     assert 23.0 <= rates[25.0] <= 26.0
