@@ -88,7 +88,7 @@ RACE_GATE_CAM = declare("RACE_GATE_CAM", 1, min=0, max=1, is_int=True,
                                     "(classical gate detector) when one is wired; 0: fly the "
                                     "map as given")
 
-RACE_CAM_HZ = declare("RACE_CAM_HZ", 12.5, unit="Hz", min=1.0, max=50.0,
+RACE_CAM_HZ = declare("RACE_CAM_HZ", 6.25, unit="Hz", min=1.0, max=50.0,
                       description="Most camera frames per second read for the gate "
                                   "refinement (each one is drawn, searched for gates and "
                                   "located by PnP; the map's centres need no more than this)")
