@@ -630,6 +630,31 @@ def test_landed_holds_the_integrators_at_zero():
     assert cc.rate.integral[0] != 0.0
 
 
+def test_position_loop_runs_every_ctrl_mpc_div_steps_over_the_time_since_it_last_ran(
+        monkeypatch):
+    sp = traj(position_ned_m=(3, 0, -5))
+    rates_sp = Setpoint(rates=RatesSetpoint(np.zeros(3), 0.3))
+    calls = []
+    real = PositionControl.update
+    monkeypatch.setattr(PositionControl, "update", lambda self, dt_s, integrate=True: (
+        calls.append(dt_s), real(self, dt_s, integrate))[1])
+    for div in (1, 2, 3):
+        params = ParamStore()
+        params.set("CTRL_MPC_DIV", div)
+        cc = ControlCascade(params)
+        calls.clear()
+        for k in range(12):
+            cc.update(k * 4000, DT, estimate(), sp, True, False)
+        assert calls == pytest.approx([DT] + [div * DT] * ((12 - 1) // div)), div
+        # between its runs the attitude loop keeps tracking the last attitude setpoint
+        assert cc.last.attitude_sp_wxyz == cc.position.q_sp
+        # another level and back: it runs at once, over that one step
+        cc.update(48000, DT, estimate(), rates_sp, True, False)
+        calls.clear()
+        cc.update(52000, DT, estimate(), sp, True, False)
+        assert calls == pytest.approx([DT])
+
+
 def test_non_finite_inputs_raise_a_typed_error():
     bad = [(estimate(pos=(math.nan, 0, 0)), traj(position_ned_m=(0, 0, -5))),
            (estimate(vel=(0, math.inf, 0)), traj(position_ned_m=(0, 0, -5))),

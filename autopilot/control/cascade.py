@@ -6,6 +6,10 @@ Which stages run depends on the setpoint's level (``Setpoint.kind``)::
     attitude:                      AttitudeControl -> RateControl -> QuadXMixer
     rates:                                            RateControl -> QuadXMixer
 
+PositionControl runs every ``CTRL_MPC_DIV`` steps (125 Hz in the 250 Hz loop, as PX4 runs
+mc_pos_control at about 100 Hz below its attitude and rate loops), integrating over the time
+since it last ran; in between the attitude loop tracks its last attitude setpoint.
+
 The hover thrust estimator runs beside them in every mode while the vehicle is armed, in the
 air and in quasi-steady flight (a second after lift-off, slow, not accelerating hard), on
 0.2 s averages of thrust and vertical acceleration. While it converges its estimate replaces
@@ -43,6 +47,13 @@ from autopilot.params import ParamStore, declare
 MPC_VELD_LP = declare("MPC_VELD_LP", 5.0, unit="Hz", min=0.0, max=10.0,
                       description="Low-pass cutoff of the numerical velocity derivative "
                                   "(velocity D term and hover thrust estimator); 0 = off")
+
+CTRL_MPC_DIV = declare("CTRL_MPC_DIV", 2, min=1, max=5, is_int=True,
+                       description="mavrace: run the position and velocity loops every N "
+                                   "control steps (2 at 250 Hz = 125 Hz; PX4's mc_pos_control "
+                                   "runs at about 100 Hz on EKF2's local position, attitude "
+                                   "and rates faster); the attitude loop tracks the last "
+                                   "attitude setpoint in between")
 
 _MOTORS_OFF = (0.0, 0.0, 0.0, 0.0)
 HTE_SETTLE_S = 1.0  # the hover thrust estimator waits this long after lift-off
@@ -117,6 +128,7 @@ class ControlCascade:
         self.mixer = QuadXMixer.from_params(p)
         self._thr_min = p[MPC_THR_MIN]
         self._veld_lp = p[MPC_VELD_LP]
+        self._mpc_div = int(p[CTRL_MPC_DIV])
         self._hte_vxy2 = p[HTE_VXY_THR] ** 2
         self._hte_vz = p[HTE_VZ_THR]
         self.hover.configure(p)
@@ -142,6 +154,8 @@ class ControlCascade:
         self._hte_thr = self._hte_vz0 = self._hte_gap_s = 0.0
         self._yaw_hold = None
         self._traj_src = self._traj = None
+        self._mpc_left = 0  # control steps until the position loop runs again
+        self._mpc_dt_s = 0.0  # time since it last ran
         self._airborne_s = 0.0
         self._kind = "off"
         self._armed = False
@@ -189,24 +203,31 @@ class ControlCascade:
         pc = self.position
         if kind == "trajectory":
             t = sp.trajectory
-            yaw = yaw_of(q)
-            if t.yaw_rad is not None or t.yawspeed_radps is not None or landed:
-                self._yaw_hold = None
-                yaw_sp = t.yaw_rad
-            else:
-                if self._yaw_hold is None or self._kind != "trajectory":
-                    self._yaw_hold = yaw
-                yaw_sp = self._yaw_hold
-            pc.thr_min = 0.0 if landed else self._thr_min
-            pc.set_state(pos, vel, vd, yaw)
-            if t is not self._traj_src:  # a new setpoint object: convert and check it once
-                self._traj_src, self._traj = t, _trajectory_floats(t)
-            ps, vs, acs, ys = self._traj
-            ysp = t.yawspeed_radps
-            pc.set_setpoint(ps, vs, acs, ys if yaw_sp is t.yaw_rad else yaw_sp,
-                            None if ysp is None else float(ysp), t.max_speed_mps,
-                            t.max_accel_mps2)
-            pc.update(dt_s, integrate=not landed)
+            if self._kind != "trajectory":  # entering the level: run at once
+                self._mpc_left, self._mpc_dt_s = 0, 0.0
+            self._mpc_dt_s += dt_s
+            if self._mpc_left <= 0:
+                self._mpc_left = self._mpc_div
+                yaw = yaw_of(q)
+                if t.yaw_rad is not None or t.yawspeed_radps is not None or landed:
+                    self._yaw_hold = None
+                    yaw_sp = t.yaw_rad
+                else:
+                    if self._yaw_hold is None or self._kind != "trajectory":
+                        self._yaw_hold = yaw
+                    yaw_sp = self._yaw_hold
+                pc.thr_min = 0.0 if landed else self._thr_min
+                pc.set_state(pos, vel, vd, yaw)
+                if t is not self._traj_src:  # a new setpoint object: convert, check it once
+                    self._traj_src, self._traj = t, _trajectory_floats(t)
+                ps, vs, acs, ys = self._traj
+                ysp = t.yawspeed_radps
+                pc.set_setpoint(ps, vs, acs, ys if yaw_sp is t.yaw_rad else yaw_sp,
+                                None if ysp is None else float(ysp), t.max_speed_mps,
+                                t.max_accel_mps2)
+                pc.update(self._mpc_dt_s, integrate=not landed)
+                self._mpc_dt_s = 0.0
+            self._mpc_left -= 1
             q_sp, thrust = pc.q_sp, pc.collective
             self.attitude.set_setpoint(q_sp, pc.yawspeed_sp)
             rates_sp = self.attitude.update(q)
