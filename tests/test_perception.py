@@ -381,8 +381,9 @@ def test_waypoint_racer_flies_godrones_noisy_map_with_its_camera():
 def test_waypoint_racer_reads_at_most_race_cam_hz_frames(monkeypatch):
     """The refinement reads (draws, searches, locates) at most RACE_CAM_HZ frames a second
     of the race; the navigator ticks at 25 Hz, so 25 reads every tick, 12.5 every other one
-    and 6.25 (the default) every fourth. Frames it does not read are never drawn in
-    process."""
+    and 6.25 (the default) every fourth. It asks for the RGB stream only just before each
+    look, so the SITL draws one or two frames per look; frames it does not read are never
+    drawn in process."""
     course, frame = load_course("circle4"), load_airframe("racer5")
     seen: list[int] = []
     observe = GateRefiner.observe
@@ -396,15 +397,32 @@ def test_waypoint_racer_reads_at_most_race_cam_hz_frames(monkeypatch):
         start = r.sim.referee.start_us
         return start is not None and r.sim.time_us - start > 7_000_000
 
+    wired: list[int] = []  # RGB outputs the racer asked for (each a frame the SITL draws)
+    render_later = Simulation.render_later
+
+    def counting_wired(self, kind):
+        if kind == "rgb":
+            wired.append(self.time_us)
+        return render_later(self, kind)
+    monkeypatch.setattr(Simulation, "render_later", counting_wired)
+
     rates = {}
     for hz in (6.25, 12.5, 25.0):
         seen.clear()
+        wired.clear()
         params = ParamStore(airframe_params("racer5"))
         params.set("RACE_CAM_HZ", hz)
         fly_race(course, frame, seed=0, params=params, max_sim_s=30.0, runner_hook=racing_7s)
         span_s = (seen[-1] - seen[0]) * 1e-6
         assert span_s > 4.0, seen[:5]
         rates[hz] = (len(seen) - 1) / span_s
+        # the stream is asked for only in the CAM_LEAD_US before each look: one or two of
+        # the 30 Hz frames per look (at 25 Hz, every frame)
+        in_race = [t for t in wired if seen[0] <= t <= seen[-1]]
+        per_look = len(in_race) / (len(seen) - 1)
+        print(f"{hz} Hz: {per_look:.2f} frames drawn per look")
+        assert set(seen) <= set(wired)
+        assert per_look <= (2.0 if hz < 12.5 else 30.0 / hz + 0.1), per_look
         gaps = np.diff(seen) * 1e-3
         # frames come every 33.3 ms, looks on 40 ms ticks: the frame read can be one older
         assert gaps.min() >= 1e3 / hz - 40.0, (hz, gaps.min())

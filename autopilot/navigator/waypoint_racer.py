@@ -93,6 +93,12 @@ RACE_CAM_HZ = declare("RACE_CAM_HZ", 6.25, unit="Hz", min=1.0, max=50.0,
                                   "refinement (each one is drawn, searched for gates and "
                                   "located by PnP; the map's centres need no more than this)")
 
+# The RGB stream is asked for only this long before each look (and at least one navigator tick
+# before it): one 30 Hz frame period (33.3 ms, on the 4 ms output grid up to 36 ms) plus the
+# output a request needs to take effect. The frame a look reads is then the one it read with
+# the stream always on; the SITL draws about a third of the frames.
+CAM_LEAD_US = 50_000
+
 RACE_FF_LEAD = declare("RACE_FF_LEAD", 0.2, unit="s", min=0.0, max=0.5,
                        description="The centripetal acceleration fed forward is the path's "
                                    "this far ahead, for the lag of the attitude and rate loops")
@@ -220,6 +226,7 @@ class WaypointRacer(Navigator):
                                  f"a race of {self._n} gates x {self._laps} laps")
         dt_s = max(now_us - self._last_us, 0) * 1e-6 if self._last_us is not None else 0.0
         self._last_us = int(now_us)
+        self._cam_on = self._look_soon(now_us, int(dt_s * 1e6), ctx.params)
         p = np.asarray(est.position_ned_m, float)
         v = np.asarray(est.velocity_ned_mps, float)
         secs = self.sections(self._n, ctx.params)
@@ -238,6 +245,7 @@ class WaypointRacer(Navigator):
         self._reached: list[int] = []
         self._missed: list[int] = []
         self._look_us: int | None = None  # when the refinement last read a frame
+        self._cam_on = True  # the RGB stream wanted (a look may come before the next tick)
         self._follower: PathFollower | None = None
         self._plane_prev: float | None = None
         self._brake: PathFollower | None = None
@@ -351,8 +359,18 @@ class WaypointRacer(Navigator):
 
     # ----------------------------------------------------------------- camera
     def camera_kinds(self, params: ParamStore) -> tuple[str, ...]:
-        """The camera streams this navigator uses (the vehicle wires only those)."""
-        return ("rgb",) if int(params[RACE_GATE_CAM]) else ()
+        """The camera streams this navigator uses (the vehicle wires only those): RGB, from
+        the tick ``CAM_LEAD_US`` before each look to the look."""
+        return ("rgb",) if int(params[RACE_GATE_CAM]) and self._cam_on else ()
+
+    def _look_soon(self, now_us: int, tick_us: int, params: ParamStore) -> bool:
+        """Whether the next look may come within ``CAM_LEAD_US`` (or one tick) of now."""
+        if self._finished:
+            return False
+        if self._look_us is None:
+            return True
+        period_us = 1e6 / float(params[RACE_CAM_HZ]) - 1000.0  # as in _look
+        return now_us + max(CAM_LEAD_US, tick_us) >= self._look_us + period_us
 
     def _target(self, race: RaceMission, i: int) -> RaceGate:
         """Gate ``i`` as flown: the map's, with its centre refined by the camera."""
