@@ -11,8 +11,8 @@ does. Two runs per tree, the flight and an empty one (imports and set-up only); 
 difference is the flight. Needs ``valgrind`` on the PATH; about a minute per tree.
 
 ``--tree`` compares other checkouts (a ``git worktree`` of an older commit, say): each is
-imported from its own directory with this interpreter, and the trees are measured in
-parallel pairs. Instructions are not time (cache misses and branch prediction are not
+imported from its own directory with this interpreter; each tree's two runs go in
+parallel, the trees one after the other. Instructions are not time (cache misses and branch prediction are not
 counted), but for this interpreter-bound loop they follow it closely.
 """
 from __future__ import annotations
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     base = rows[0]["flight"]
     print(f"circle8 in process, {a.sim_seconds:g} s of sim ({a.sim_seconds * CYCLE_HZ:,.0f} "
           f"cycles of the 250 Hz loop), instructions under cachegrind:")
-    print(f"| tree | flight (G instr) | per 250 Hz cycle | vs this tree |")
+    print("| tree | flight (G instr) | per 250 Hz cycle | vs this tree |")
     print("|---|---|---|---|")
     for r in rows:
         print(f"| {r['tree']} | {r['flight'] / 1e9:.3f} | {r['per_cycle']:,.0f} | "

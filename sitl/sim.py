@@ -150,14 +150,14 @@ class Simulation:
             vehicle.reset_on_ground()
             v = vehicle.read()
         self.world.step(self._imu_dt_s)
-        # The referee judges at the IMU rate on the swept segment since its last update: at
-        # 20 m/s that is 8 cm, far less than a collision sphere's diameter.
         self.state = vehicle.state_from(v)
         return self._output([])
 
     def judge(self, out: StepOutput) -> list:
         """The referee's events at ``out``'s time (from :meth:`advance_unjudged`, once),
         also appended to ``out.events``."""
+        # The referee judges at the IMU rate on the swept segment since its last update: at
+        # 20 m/s that is 8 cm, far less than a collision sphere's diameter.
         st = out.state
         events = self.referee.judge(st.time_us, st._position_ned_m, st._velocity_ned_mps,
                                     st.on_ground)

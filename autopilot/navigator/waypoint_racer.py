@@ -96,8 +96,14 @@ RACE_CAM_HZ = declare("RACE_CAM_HZ", 6.25, unit="Hz", min=1.0, max=50.0,
 # The RGB stream is asked for only this long before each look (and at least one navigator tick
 # before it): one 30 Hz frame period (33.3 ms, on the 4 ms output grid up to 36 ms) plus the
 # output a request needs to take effect. The frame a look reads is then the one it read with
-# the stream always on; the SITL draws about a third of the frames.
+# the stream always on; the SITL draws about a quarter of the frames (108 of 427 on circle8).
 CAM_LEAD_US = 50_000
+
+
+def _look_period_us(params: ParamStore) -> float:
+    """Least time between two looks: 1 / RACE_CAM_HZ, less 1 ms of slack (the navigator's
+    ticks are whole cycles of the control loop)."""
+    return 1e6 / float(params[RACE_CAM_HZ]) - 1000.0
 
 RACE_FF_LEAD = declare("RACE_FF_LEAD", 0.2, unit="s", min=0.0, max=0.5,
                        description="The centripetal acceleration fed forward is the path's "
@@ -369,8 +375,7 @@ class WaypointRacer(Navigator):
             return False
         if self._look_us is None:
             return True
-        period_us = 1e6 / float(params[RACE_CAM_HZ]) - 1000.0  # as in _look
-        return now_us + max(CAM_LEAD_US, tick_us) >= self._look_us + period_us
+        return now_us + max(CAM_LEAD_US, tick_us) >= self._look_us + _look_period_us(params)
 
     def _target(self, race: RaceMission, i: int) -> RaceGate:
         """Gate ``i`` as flown: the map's, with its centre refined by the camera."""
@@ -384,9 +389,7 @@ class WaypointRacer(Navigator):
         if (self._finished or not frames or not models or "rgb" not in frames
                 or "rgb" not in models or not int(ctx.params[RACE_GATE_CAM])):
             return
-        # 1 ms of slack: the navigator's ticks are whole cycles of the control loop
-        period_us = 1e6 / float(ctx.params[RACE_CAM_HZ]) - 1000.0
-        if self._look_us is not None and now_us - self._look_us < period_us:
+        if self._look_us is not None and now_us - self._look_us < _look_period_us(ctx.params):
             return
         self._look_us = int(now_us)
         targets = (self._gate, (self._gate + 1) % self._n)
