@@ -2,8 +2,9 @@
 
     .venv/bin/python -m bench.bench_autopilot [--sim-seconds 30] [--repeats 3]
 
-Each loop is flown ``--repeats`` times and every run's factor is printed with the median:
-the machines are shared and one run of a second or two moves by several per cent.
+Each loop is flown ``--repeats`` times and every run's factor is printed with the median
+and the fastest: the machines are shared and one run of a second or two moves by several
+per cent.
 Run it under ``taskset -c 1`` for the in-process figure on one core. The JSBSim step rate
 (:mod:`bench.bench_jsbsim`) is measured before and after, as a probe of the host's speed at
 the time: the same tree has given 6x and 30x on different days.
@@ -102,8 +103,11 @@ def in_process(sim_seconds: float) -> dict:
 
 
 def _factors(runs: list[dict]) -> str:
+    """The median (the figure the targets are held to), the fastest run (other tenants'
+    load only slows a run down, so it is the nearest to the loop's cost on an idle host)
+    and every run."""
     f = [r["real_time_factor"] for r in runs]
-    return f"median {statistics.median(f):.1f}x real time (runs: " + \
+    return f"median {statistics.median(f):.1f}x real time, fastest {max(f):.1f}x (runs: " + \
         ", ".join(f"{x:.1f}" for x in f) + ")"
 
 
