@@ -18,6 +18,7 @@ counted), but for this interpreter-bound loop they follow it closely.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import subprocess
@@ -45,7 +46,10 @@ def count(tree: Path, sim_s: float) -> int:
     """Instructions of the flight script run for ``sim_s`` seconds in ``tree``."""
     cmd = ["valgrind", "--tool=cachegrind", "--cache-sim=no", "--cachegrind-out-file=/dev/null",
            sys.executable, "-", str(sim_s)]
-    p = subprocess.run(cmd, input=FLIGHT, capture_output=True, text=True, cwd=tree)
+    # Idle worker threads of OpenBLAS and OpenMP spin, and their instructions vary from run to
+    # run (0.4 %); with one thread each and a fixed hash seed the count repeats to 0.01 %.
+    env = dict(os.environ, PYTHONHASHSEED="0", OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    p = subprocess.run(cmd, input=FLIGHT, capture_output=True, text=True, cwd=tree, env=env)
     m = re.search(r"I\s+refs:\s+([\d,]+)", p.stderr)
     if p.returncode != 0 or m is None:
         raise RuntimeError(f"valgrind in {tree} failed (exit {p.returncode}): "
